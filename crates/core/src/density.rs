@@ -1,0 +1,360 @@
+//! Weighted particle densities on R³ × S^{D−1}: SE(3) (quaternions) and R³×S² (axial
+//! directions), Eq. 2.2–2.3: `d(x) ≈ Σᵢ wᵢ K(x; x̂ᵢ, σ)` with `Σᵢ wᵢ = 1`.
+//!
+//! Particle rows are `[x y z | orientation]`: 7 numbers for SE(3) `[x y z qw qx qy qz]`, 6 for
+//! R³×S² `[x y z nx ny nz]`; positions in metres.
+
+use crate::kdtree::KdTree;
+use crate::kernel::{Kernel, KernelKind};
+use crate::manifold::{Direction, Orientation, Quaternion};
+use crate::parallel;
+use crate::rng::Rng;
+use crate::rotation::{Pose, Vec3};
+use rayon::prelude::*;
+use std::sync::OnceLock;
+
+/// A density on SE(3).
+pub type SE3Density = Density<Quaternion>;
+/// A density on R³×S² with axial orientations.
+pub type R3S2Density = Density<Direction>;
+
+/// Draws per random stream: chunk `k` of a sample uses stream `(seed, k)`.
+pub const SAMPLE_CHUNK: usize = 1024;
+/// From this many particles on, [`EvalMethod::Auto`] uses the kd-tree.
+pub const AUTO_TREE_MIN_PARTICLES: usize = 64;
+
+/// How to evaluate a density.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum EvalMethod {
+    /// Kd-tree with truncated kernels from [`AUTO_TREE_MIN_PARTICLES`] particles on, else linear.
+    Auto,
+    /// Exact sum over every particle.
+    Linear,
+    /// Kd-tree over positions, truncated kernels (Eq. 2.21); error ≤ `Kernel::truncation_bound`.
+    Tree,
+}
+
+impl EvalMethod {
+    pub fn parse(name: &str) -> crate::Result<EvalMethod> {
+        match name {
+            "auto" => Ok(EvalMethod::Auto),
+            "linear" => Ok(EvalMethod::Linear),
+            "kdtree" | "tree" => Ok(EvalMethod::Tree),
+            other => Err(crate::invalid!("method must be \"auto\", \"linear\" or \"kdtree\", got {other:?}")),
+        }
+    }
+}
+
+/// Particles in kd-tree order, for cache-friendly radius queries.
+#[derive(Debug, Clone)]
+struct TreeView<O: Orientation> {
+    tree: KdTree,
+    positions: Vec<Vec3>,
+    orientations: Vec<O::Value>,
+    weights: Vec<f64>,
+}
+
+/// A weighted particle set with its kernel.
+#[derive(Debug, Clone)]
+pub struct Density<O: Orientation> {
+    positions: Vec<Vec3>,
+    orientations: Vec<O::Value>,
+    weights: Vec<f64>,
+    cumulative: Vec<f64>,
+    kernel: Kernel<O>,
+    tree: OnceLock<TreeView<O>>,
+}
+
+/// Numbers per row for this orientation space: 3 + D.
+pub const fn row_len<O: Orientation>() -> usize {
+    3 + O::DIM
+}
+
+impl<O: Orientation> Density<O> {
+    /// Build from row-major particle rows (`n × (3 + D)` numbers) and optional non-negative
+    /// weights (normalised to sum 1; uniform when `None`). Validates everything.
+    pub fn from_rows(rows: &[f64], weights: Option<&[f64]>, kernel: Kernel<O>) -> crate::Result<Self> {
+        let d = row_len::<O>();
+        if rows.len() % d != 0 {
+            return Err(crate::invalid!("particles must have {d} columns per row"));
+        }
+        let n = rows.len() / d;
+        if n == 0 {
+            return Err(crate::invalid!("a density needs at least one particle, got an empty set"));
+        }
+        let mut positions = Vec::with_capacity(n);
+        let mut orientations = Vec::with_capacity(n);
+        for (i, row) in rows.chunks_exact(d).enumerate() {
+            let p = [row[0], row[1], row[2]];
+            if p.iter().any(|c| !c.is_finite()) {
+                return Err(crate::invalid!("particles[{i}] has a non-finite position {p:?}"));
+            }
+            positions.push(p);
+            orientations.push(O::checked(&O::from_slice(&row[3..]), &|| format!("particles[{i}]"))?);
+        }
+        let weights = normalized_weights(weights, n)?;
+        Ok(Self::from_parts(positions, orientations, weights, kernel))
+    }
+
+    /// Build from validated parts; `weights` must be non-negative and sum to 1.
+    pub(crate) fn from_parts(positions: Vec<Vec3>, orientations: Vec<O::Value>, weights: Vec<f64>, kernel: Kernel<O>) -> Self {
+        let mut cumulative = Vec::with_capacity(weights.len());
+        let mut acc = 0.0;
+        for w in &weights {
+            acc += w;
+            cumulative.push(acc);
+        }
+        Density { positions, orientations, weights, cumulative, kernel, tree: OnceLock::new() }
+    }
+
+    pub fn len(&self) -> usize {
+        self.weights.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.weights.is_empty()
+    }
+    pub fn kernel(&self) -> &Kernel<O> {
+        &self.kernel
+    }
+    pub fn positions(&self) -> &[Vec3] {
+        &self.positions
+    }
+    pub fn orientations(&self) -> &[O::Value] {
+        &self.orientations
+    }
+    /// Weights, summing to one.
+    pub fn weights(&self) -> &[f64] {
+        &self.weights
+    }
+
+    /// Particle rows, row-major `n × (3 + D)`.
+    pub fn rows(&self) -> Vec<f64> {
+        let d = row_len::<O>();
+        let mut out = vec![0.0; self.len() * d];
+        for (i, row) in out.chunks_exact_mut(d).enumerate() {
+            row[..3].copy_from_slice(&self.positions[i]);
+            O::write(&self.orientations[i], &mut row[3..]);
+        }
+        out
+    }
+
+    /// The same density with another kernel (bandwidths), sharing nothing mutable.
+    pub fn with_kernel(&self, kernel: Kernel<O>) -> Self {
+        Self::from_parts(self.positions.clone(), self.orientations.clone(), self.weights.clone(), kernel)
+    }
+
+    fn tree_view(&self) -> &TreeView<O> {
+        self.tree.get_or_init(|| {
+            let tree = KdTree::build(&self.positions);
+            let order = tree.order();
+            TreeView {
+                positions: order.iter().map(|&i| self.positions[i as usize]).collect(),
+                orientations: order.iter().map(|&i| self.orientations[i as usize]).collect(),
+                weights: order.iter().map(|&i| self.weights[i as usize]).collect(),
+                tree,
+            }
+        })
+    }
+
+    fn resolve(&self, method: EvalMethod) -> EvalMethod {
+        match method {
+            EvalMethod::Auto if self.len() >= AUTO_TREE_MIN_PARTICLES => EvalMethod::Tree,
+            EvalMethod::Auto => EvalMethod::Linear,
+            m => m,
+        }
+    }
+
+    /// Unnormalised value `Σᵢ wᵢ K̃(x; x̂ᵢ)` at one validated point (no parallelism).
+    #[inline]
+    pub fn value_at(&self, p: &Vec3, o: &O::Value, method: EvalMethod) -> f64 {
+        match self.resolve(method) {
+            EvalMethod::Tree => self.value_tree(p, o),
+            _ => self.value_linear(p, o),
+        }
+    }
+
+    fn value_linear(&self, p: &Vec3, o: &O::Value) -> f64 {
+        let k = &self.kernel;
+        let mut sum = 0.0;
+        for i in 0..self.len() {
+            let q = &self.positions[i];
+            let d2 = (q[0] - p[0]).powi(2) + (q[1] - p[1]).powi(2) + (q[2] - p[2]).powi(2);
+            sum += self.weights[i] * k.value(d2, O::dot(&self.orientations[i], o));
+        }
+        sum
+    }
+
+    fn value_tree(&self, p: &Vec3, o: &O::Value) -> f64 {
+        let view = self.tree_view();
+        let k = &self.kernel;
+        let r = k.support_radius();
+        let r2 = r * r;
+        let mut sum = 0.0;
+        view.tree.for_each_leaf_near(p, r2, |start, end| {
+            for i in start..end {
+                let q = &view.positions[i];
+                let d2 = (q[0] - p[0]).powi(2) + (q[1] - p[1]).powi(2) + (q[2] - p[2]).powi(2);
+                if d2 < r2 {
+                    sum += view.weights[i] * k.value_truncated(d2, O::dot(&view.orientations[i], o));
+                }
+            }
+        });
+        sum
+    }
+
+    /// Evaluate at row-major query rows (`m × (3 + D)`), in parallel; normalised values integrate
+    /// to one over R³ × S^{D−1}. Each value is summed by one thread in a fixed order, so results
+    /// do not depend on the number of threads.
+    pub fn evaluate(&self, rows: &[f64], method: EvalMethod, normalized: bool) -> crate::Result<Vec<f64>> {
+        let d = row_len::<O>();
+        if rows.len() % d != 0 {
+            return Err(crate::invalid!("points must have {d} columns per row"));
+        }
+        let queries = parse_rows::<O>(rows, "points")?;
+        let scale = if normalized { self.kernel.ln_normalizer().exp() } else { 1.0 };
+        if matches!(self.resolve(method), EvalMethod::Tree) {
+            self.tree_view();
+        }
+        Ok(parallel::install(|| {
+            queries.par_iter().with_min_len(64).map(|(p, o)| scale * self.value_at(p, o, method)).collect()
+        }))
+    }
+
+    /// Pick a particle index ∝ weight from a uniform `u ∈ [0, 1)` (Eq. 2.3).
+    #[inline]
+    pub fn pick(&self, u: f64) -> usize {
+        let target = u * self.cumulative[self.len() - 1];
+        self.cumulative.partition_point(|&c| c <= target).min(self.len() - 1)
+    }
+
+    /// One draw from the kernel density: a particle ∝ weight, then its kernel (Section 2.2.3).
+    #[inline]
+    pub fn draw(&self, rng: &mut Rng) -> (Vec3, O::Value) {
+        let i = self.pick(rng.uniform());
+        let c = &self.positions[i];
+        let k = &self.kernel;
+        let p = match k.kind {
+            KernelKind::Gaussian => {
+                let s = k.sigma_t;
+                [c[0] + s * rng.normal(), c[1] + s * rng.normal(), c[2] + s * rng.normal()]
+            }
+            KernelKind::Nuklei => {
+                let off = sample_triangular_ball(2.0 * k.sigma_t, rng);
+                [c[0] + off[0], c[1] + off[1], c[2] + off[2]]
+            }
+        };
+        let mu = &self.orientations[i];
+        let o = match k.kind {
+            // The antipodal pair of Eq. 2.10/2.17: a vMF around ±μ, sign at random.
+            KernelKind::Gaussian => O::sample_vmf(mu, k.kappa, rng),
+            // e^{−κ(1−|μ·θ|)}: the vMF restricted to the hemisphere of μ (rejection), mirrored.
+            KernelKind::Nuklei => loop {
+                let o = O::sample_vmf(mu, k.kappa, rng);
+                if O::dot(&o, mu) >= 0.0 {
+                    break o;
+                }
+            },
+        };
+        let o = if rng.sign() < 0.0 { O::negate(&o) } else { o };
+        (p, o)
+    }
+
+    /// `n` draws as row-major rows, in parallel; chunk `k` of [`SAMPLE_CHUNK`] draws uses random
+    /// stream `(seed, k)`, so the result depends only on the seed.
+    pub fn sample(&self, n: usize, seed: u64) -> Vec<f64> {
+        let d = row_len::<O>();
+        let mut out = vec![0.0; n * d];
+        parallel::install(|| {
+            out.par_chunks_mut(SAMPLE_CHUNK * d).enumerate().for_each(|(chunk, rows)| {
+                let mut rng = Rng::stream(seed, chunk as u64);
+                for row in rows.chunks_exact_mut(d) {
+                    let (p, o) = self.draw(&mut rng);
+                    row[..3].copy_from_slice(&p);
+                    O::write(&o, &mut row[3..]);
+                }
+            })
+        });
+        out
+    }
+
+    /// Systematic resampling (Douc et al. 2005): `n` particles picked at the strata
+    /// `(u + k)/n`, `u ~ U[0,1)`, of the cumulative weights; uniform weights, same kernel.
+    pub fn resample(&self, n: usize, seed: u64) -> crate::Result<Self> {
+        if n == 0 {
+            return Err(crate::invalid!("resample needs n >= 1, got 0"));
+        }
+        let mut rng = Rng::stream(seed, 0);
+        let u = rng.uniform();
+        let total = self.cumulative[self.len() - 1];
+        let mut positions = Vec::with_capacity(n);
+        let mut orientations = Vec::with_capacity(n);
+        let mut i = 0;
+        for k in 0..n {
+            let target = (u + k as f64) / n as f64 * total;
+            while i + 1 < self.len() && self.cumulative[i] <= target {
+                i += 1;
+            }
+            positions.push(self.positions[i]);
+            orientations.push(self.orientations[i]);
+        }
+        Ok(Self::from_parts(positions, orientations, vec![1.0 / n as f64; n], self.kernel))
+    }
+
+    /// The density of `T(x)` for `x` drawn from this one, `T` the rigid motion `pose`:
+    /// positions `R p + t`, orientations `q_pose ⊗ q` (SE(3)) or `R n` (R³×S²).
+    pub fn transformed(&self, pose: &Pose) -> Self {
+        let positions = self.positions.iter().map(|p| pose.apply(p)).collect();
+        let orientations = self.orientations.iter().map(|o| O::transform(pose, o)).collect();
+        Self::from_parts(positions, orientations, self.weights.clone(), self.kernel)
+    }
+}
+
+/// `x ~ (1 − |x|/h)₊` on R³: radius with density ∝ (1 − r/h) r², by rejection from the uniform ball.
+fn sample_triangular_ball(h: f64, rng: &mut Rng) -> Vec3 {
+    loop {
+        let v = [2.0 * rng.uniform() - 1.0, 2.0 * rng.uniform() - 1.0, 2.0 * rng.uniform() - 1.0];
+        let r = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+        if r <= 1.0 && rng.uniform() < 1.0 - r {
+            return [h * v[0], h * v[1], h * v[2]];
+        }
+    }
+}
+
+/// Validate weights (finite, ≥ 0, positive sum) and normalise them to sum 1.
+pub fn normalized_weights(weights: Option<&[f64]>, n: usize) -> crate::Result<Vec<f64>> {
+    let Some(w) = weights else {
+        return Ok(vec![1.0 / n as f64; n]);
+    };
+    if w.len() != n {
+        return Err(crate::invalid!("weights has {} entries but there are {n} particles", w.len()));
+    }
+    let mut sum = 0.0;
+    for (i, &x) in w.iter().enumerate() {
+        if !x.is_finite() {
+            return Err(crate::invalid!("weights[{i}] is not finite ({x})"));
+        }
+        if x < 0.0 {
+            return Err(crate::invalid!("weights[{i}] is negative ({x}); weights must be >= 0"));
+        }
+        sum += x;
+    }
+    if !(sum > 0.0 && sum.is_finite()) {
+        return Err(crate::invalid!("weights must have a positive finite sum, got {sum}"));
+    }
+    Ok(w.iter().map(|x| x / sum).collect())
+}
+
+/// Parse and validate row-major rows into (position, orientation) pairs; `what` names them.
+pub fn parse_rows<O: Orientation>(rows: &[f64], what: &str) -> crate::Result<Vec<(Vec3, O::Value)>> {
+    let d = row_len::<O>();
+    rows.chunks_exact(d)
+        .enumerate()
+        .map(|(i, row)| {
+            let p = [row[0], row[1], row[2]];
+            if p.iter().any(|c| !c.is_finite()) {
+                return Err(crate::invalid!("{what}[{i}] has a non-finite position {p:?}"));
+            }
+            Ok((p, O::checked(&O::from_slice(&row[3..]), &|| format!("{what}[{i}]"))?))
+        })
+        .collect()
+}

@@ -1,0 +1,160 @@
+//! A static 3-D kd-tree over particle positions for radius queries (Section 2.2.3: positions in
+//! a tree, orientations unstructured).
+//!
+//! Built once by median splits along the widest axis of each box; every node keeps the tight
+//! bounding box of its points so a query prunes a node when the ball misses the box. Points are
+//! stored in tree order, so a leaf is a contiguous range and a query touches memory sequentially.
+
+use crate::rotation::Vec3;
+
+/// Points per leaf: small enough to prune, large enough to amortise the traversal.
+const LEAF_SIZE: usize = 12;
+const NO_CHILD: u32 = u32::MAX;
+
+#[derive(Debug, Clone)]
+struct Node {
+    lo: Vec3,
+    hi: Vec3,
+    start: u32,
+    end: u32,
+    left: u32,
+    right: u32,
+}
+
+/// A kd-tree; `order[k]` is the original index of the `k`-th point in tree order.
+#[derive(Debug, Clone)]
+pub struct KdTree {
+    nodes: Vec<Node>,
+    order: Vec<u32>,
+}
+
+impl KdTree {
+    /// Build over `points` (any order; at least one point).
+    pub fn build(points: &[Vec3]) -> KdTree {
+        assert!(!points.is_empty() && points.len() < u32::MAX as usize);
+        let mut order: Vec<u32> = (0..points.len() as u32).collect();
+        let mut nodes = Vec::with_capacity(2 * points.len() / LEAF_SIZE + 1);
+        build_node(points, &mut order, 0, &mut nodes);
+        KdTree { nodes, order }
+    }
+
+    /// Original indices of the points, in tree order.
+    pub fn order(&self) -> &[u32] {
+        &self.order
+    }
+
+    /// Call `visit(start, end)` for every leaf range (tree order) whose box intersects the ball
+    /// of radius `sqrt(r2)` around `p`. The caller tests the points of the range itself.
+    #[inline]
+    pub fn for_each_leaf_near(&self, p: &Vec3, r2: f64, mut visit: impl FnMut(usize, usize)) {
+        let mut stack = [0u32; 64];
+        let mut top = 1;
+        stack[0] = 0;
+        while top > 0 {
+            top -= 1;
+            let node = &self.nodes[stack[top] as usize];
+            if box_distance2(node, p) > r2 {
+                continue;
+            }
+            if node.left == NO_CHILD {
+                visit(node.start as usize, node.end as usize);
+            } else {
+                stack[top] = node.left;
+                stack[top + 1] = node.right;
+                top += 2;
+            }
+        }
+    }
+}
+
+#[inline(always)]
+fn box_distance2(node: &Node, p: &Vec3) -> f64 {
+    let mut d2 = 0.0;
+    for k in 0..3 {
+        let e = (node.lo[k] - p[k]).max(0.0) + (p[k] - node.hi[k]).max(0.0);
+        d2 += e * e;
+    }
+    d2
+}
+
+fn build_node(points: &[Vec3], order: &mut [u32], offset: usize, nodes: &mut Vec<Node>) -> u32 {
+    let mut lo = [f64::INFINITY; 3];
+    let mut hi = [f64::NEG_INFINITY; 3];
+    for &i in order.iter() {
+        let p = &points[i as usize];
+        for k in 0..3 {
+            lo[k] = lo[k].min(p[k]);
+            hi[k] = hi[k].max(p[k]);
+        }
+    }
+    let id = nodes.len() as u32;
+    nodes.push(Node {
+        lo,
+        hi,
+        start: offset as u32,
+        end: (offset + order.len()) as u32,
+        left: NO_CHILD,
+        right: NO_CHILD,
+    });
+    let extent = [hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]];
+    let axis = (0..3).max_by(|&a, &b| extent[a].total_cmp(&extent[b])).unwrap();
+    // Depth is bounded by log2(n) since splits are at the median; identical points stop early.
+    if order.len() <= LEAF_SIZE || extent[axis] == 0.0 {
+        return id;
+    }
+    let mid = order.len() / 2;
+    order.select_nth_unstable_by(mid, |&a, &b| points[a as usize][axis].total_cmp(&points[b as usize][axis]));
+    let (left_part, right_part) = order.split_at_mut(mid);
+    let left = build_node(points, left_part, offset, nodes);
+    let right = build_node(points, right_part, offset + mid, nodes);
+    nodes[id as usize].left = left;
+    nodes[id as usize].right = right;
+    id
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng::Rng;
+
+    #[test]
+    fn radius_query_finds_exactly_the_brute_force_set() {
+        let mut rng = Rng::stream(5, 0);
+        let pts: Vec<Vec3> = (0..3000).map(|_| [rng.uniform(), rng.uniform(), 0.1 * rng.uniform()]).collect();
+        let tree = KdTree::build(&pts);
+        let mut seen = vec![false; pts.len()];
+        for &o in tree.order() {
+            assert!(!seen[o as usize]);
+            seen[o as usize] = true;
+        }
+        for _ in 0..50 {
+            let q = [rng.uniform(), rng.uniform(), 0.1 * rng.uniform()];
+            let r2 = 0.01;
+            let mut found: Vec<u32> = Vec::new();
+            tree.for_each_leaf_near(&q, r2, |s, e| {
+                for k in s..e {
+                    let i = tree.order()[k];
+                    let p = &pts[i as usize];
+                    let d2: f64 = (0..3).map(|j| (p[j] - q[j]).powi(2)).sum();
+                    if d2 <= r2 {
+                        found.push(i);
+                    }
+                }
+            });
+            found.sort();
+            let brute: Vec<u32> = (0..pts.len() as u32)
+                .filter(|&i| (0..3).map(|j| (pts[i as usize][j] - q[j]).powi(2)).sum::<f64>() <= r2)
+                .collect();
+            assert_eq!(found, brute);
+        }
+    }
+
+    #[test]
+    fn duplicate_points_do_not_recurse_forever() {
+        let pts = vec![[0.5, 0.5, 0.5]; 1000];
+        let tree = KdTree::build(&pts);
+        let mut count = 0;
+        tree.for_each_leaf_near(&[0.5, 0.5, 0.5], 1e-6, |s, e| count += e - s);
+        assert_eq!(count, 1000);
+    }
+}

@@ -1,0 +1,267 @@
+//! The two orientation domains of the thesis: unit quaternions (S³, double cover of SO(3)) for
+//! SE(3) densities, and axial directions on S² for R³×S² densities (surface normals, edge
+//! tangents). Everything that differs between them lives here, behind one trait.
+
+use crate::rng::Rng;
+use crate::rotation::{self, Pose, Quat, Vec3};
+use crate::special;
+use std::f64::consts::PI;
+
+/// An orientation space embedded as unit vectors of R^D with antipodal symmetry `o ≡ −o`.
+pub trait Orientation: Copy + Send + Sync + 'static {
+    /// Embedding dimension: 4 for quaternions, 3 for directions.
+    const DIM: usize;
+    /// Human-readable name used in error messages.
+    const NAME: &'static str;
+    type Value: Copy + Send + Sync + std::fmt::Debug + PartialEq;
+
+    fn dot(a: &Self::Value, b: &Self::Value) -> f64;
+    fn from_slice(s: &[f64]) -> Self::Value;
+    fn write(v: &Self::Value, out: &mut [f64]);
+    fn negate(v: &Self::Value) -> Self::Value;
+    /// Validate and renormalise an input orientation.
+    fn checked(v: &Self::Value, what: &dyn Fn() -> String) -> crate::Result<Self::Value>;
+    /// Orientation after the rigid motion `pose`.
+    fn transform(pose: &Pose, v: &Self::Value) -> Self::Value;
+    /// vMF concentration `κ` whose unnormalised kernel `e^{−κ(1−|μ·θ|)}` falls to `e⁻¹` at the
+    /// bandwidth angle `σ` (Nuklei's convention): `1/(1 − cos(σ/2))` on S³ (a rotation of
+    /// angle σ moves a quaternion by σ/2 on S³), `1/(1 − cos σ)` on S².
+    fn kappa_from_angle(sigma: f64) -> f64;
+    /// `ln(C_D(κ) e^κ)`: log of the vMF density at its mode w.r.t. the surface measure of S^{D−1}
+    /// (areas 2π² and 4π). The vMF is `F(θ) = C_D(κ) e^{κ μ·θ} = C_D(κ) e^κ e^{−κ(1−μ·θ)}`.
+    fn ln_vmf_mode(kappa: f64) -> f64;
+    /// `ln ∫ e^{−κ(1−|μ·θ|)} dθ` over S^{D−1}: normaliser of Nuklei's orientation factor.
+    fn ln_nuklei_orientation_integral(kappa: f64) -> f64;
+    /// A draw from the vMF of mean `mu` and concentration `kappa` (Wood 1994).
+    fn sample_vmf(mu: &Self::Value, kappa: f64, rng: &mut Rng) -> Self::Value;
+    /// A draw from the uniform distribution on S^{D−1}.
+    fn sample_uniform(rng: &mut Rng) -> Self::Value;
+}
+
+/// Unit quaternions `(w, x, y, z)`.
+#[derive(Debug, Clone, Copy)]
+pub struct Quaternion;
+
+/// Axial unit directions of S².
+#[derive(Debug, Clone, Copy)]
+pub struct Direction;
+
+/// Wood's (1994) rejection sampler for the component `W = μ·X` of a vMF variate on S^{p−1},
+/// `p = dim`: `b = (−2κ + √(4κ² + (p−1)²))/(p−1)`, `x₀ = (1−b)/(1+b)`,
+/// `c = κx₀ + (p−1) ln(1−x₀²)`; draw `Z ~ Beta((p−1)/2, (p−1)/2)`,
+/// `W = (1 − (1+b)Z)/(1 − (1−b)Z)`, accept when `κW + (p−1) ln(1 − x₀W) − c ≥ ln U`.
+fn wood_w(dim: usize, kappa: f64, rng: &mut Rng) -> f64 {
+    if kappa < 1e-12 {
+        // Uniform on the sphere: the marginal of W is Beta((p−1)/2,(p−1)/2) mapped to [−1,1].
+        return 2.0 * beta_half_dim(dim, rng) - 1.0;
+    }
+    let m = (dim - 1) as f64;
+    let b = m / (2.0 * kappa + (4.0 * kappa * kappa + m * m).sqrt()); // stable form of b
+    let x0 = (1.0 - b) / (1.0 + b);
+    let c = kappa * x0 + m * (1.0 - x0 * x0).ln();
+    loop {
+        let z = beta_half_dim(dim, rng);
+        let w = (1.0 - (1.0 + b) * z) / (1.0 - (1.0 - b) * z);
+        let u = rng.uniform_open0();
+        if kappa * w + m * (1.0 - x0 * w).ln() - c >= u.ln() {
+            return w.clamp(-1.0, 1.0);
+        }
+    }
+}
+
+/// `Z ~ Beta((p−1)/2, (p−1)/2)` for p = 3 (uniform) and p = 4 (Beta(3/2, 3/2)). Beta(3/2, 3/2)
+/// is the law of `(1 + X)/2` for `X` the abscissa of a point uniform in the unit disc, whose
+/// density is ∝ √(1 − x²).
+#[inline]
+fn beta_half_dim(dim: usize, rng: &mut Rng) -> f64 {
+    match dim {
+        3 => rng.uniform(),
+        4 => {
+            let r = rng.uniform().sqrt();
+            let phi = 2.0 * PI * rng.uniform();
+            0.5 * (1.0 + r * phi.cos())
+        }
+        _ => unreachable!("only S² and S³ are supported"),
+    }
+}
+
+/// Uniform direction on S² (Archimedes: z uniform in [−1, 1]).
+#[inline]
+fn uniform_s2(rng: &mut Rng) -> Vec3 {
+    let z = 2.0 * rng.uniform() - 1.0;
+    let phi = 2.0 * PI * rng.uniform();
+    let r = (1.0 - z * z).max(0.0).sqrt();
+    let (s, c) = phi.sin_cos();
+    [r * c, r * s, z]
+}
+
+impl Orientation for Quaternion {
+    const DIM: usize = 4;
+    const NAME: &'static str = "quaternion";
+    type Value = Quat;
+
+    #[inline]
+    fn dot(a: &Quat, b: &Quat) -> f64 {
+        rotation::dot4(a, b)
+    }
+    #[inline]
+    fn from_slice(s: &[f64]) -> Quat {
+        [s[0], s[1], s[2], s[3]]
+    }
+    #[inline]
+    fn write(v: &Quat, out: &mut [f64]) {
+        out[..4].copy_from_slice(v);
+    }
+    #[inline]
+    fn negate(v: &Quat) -> Quat {
+        [-v[0], -v[1], -v[2], -v[3]]
+    }
+    fn checked(v: &Quat, what: &dyn Fn() -> String) -> crate::Result<Quat> {
+        rotation::checked_unit_quat(v, what)
+    }
+    #[inline]
+    fn transform(pose: &Pose, v: &Quat) -> Quat {
+        rotation::qmul(&pose.q, v)
+    }
+    fn kappa_from_angle(sigma: f64) -> f64 {
+        1.0 / (1.0 - (0.5 * sigma).cos())
+    }
+    fn ln_vmf_mode(kappa: f64) -> f64 {
+        // C₄(κ) = κ / (4π² I₁(κ)), so ln(C₄ e^κ) = ln κ − ln 4π² − ln(I₁(κ) e^{−κ}).
+        if kappa < 1e-8 {
+            return -(2.0 * PI * PI).ln();
+        }
+        kappa.ln() - (4.0 * PI * PI).ln() - special::bessel_i1e(kappa).ln()
+    }
+    fn ln_nuklei_orientation_integral(kappa: f64) -> f64 {
+        // ∫_{S³} f(|μ·θ|) dθ = 4π ∫₀^π f(|cos t|) sin²t dt = 8π ∫₀^{π/2} e^{−κ(1−cos t)} sin²t dt.
+        // Composite Simpson on [0, t_max], beyond which the integrand is below e^{−700}.
+        let t_max = if kappa > 0.0 { (PI / 2.0).min((1400.0 / kappa).sqrt() * 1.2) } else { PI / 2.0 };
+        let n = 20_000;
+        let h = t_max / n as f64;
+        let f = |t: f64| (-kappa * (1.0 - t.cos())).exp() * t.sin().powi(2);
+        let mut s = f(0.0) + f(t_max);
+        for i in 1..n {
+            s += f(i as f64 * h) * if i % 2 == 1 { 4.0 } else { 2.0 };
+        }
+        (8.0 * PI * s * h / 3.0).ln()
+    }
+    fn sample_vmf(mu: &Quat, kappa: f64, rng: &mut Rng) -> Quat {
+        // Draw around the identity (mean e_w), then left-multiply by μ: q ↦ μ ⊗ q is an isometry
+        // of S³ taking the identity to μ, so it carries the vMF of mean 1 to that of mean μ.
+        let w = wood_w(4, kappa, rng);
+        let v = uniform_s2(rng);
+        let s = (1.0 - w * w).max(0.0).sqrt();
+        rotation::qmul(mu, &[w, s * v[0], s * v[1], s * v[2]])
+    }
+    fn sample_uniform(rng: &mut Rng) -> Quat {
+        let q = [rng.normal(), rng.normal(), rng.normal(), rng.normal()];
+        rotation::normalize4(&q)
+    }
+}
+
+impl Orientation for Direction {
+    const DIM: usize = 3;
+    const NAME: &'static str = "direction";
+    type Value = Vec3;
+
+    #[inline]
+    fn dot(a: &Vec3, b: &Vec3) -> f64 {
+        rotation::dot3(a, b)
+    }
+    #[inline]
+    fn from_slice(s: &[f64]) -> Vec3 {
+        [s[0], s[1], s[2]]
+    }
+    #[inline]
+    fn write(v: &Vec3, out: &mut [f64]) {
+        out[..3].copy_from_slice(v);
+    }
+    #[inline]
+    fn negate(v: &Vec3) -> Vec3 {
+        [-v[0], -v[1], -v[2]]
+    }
+    fn checked(v: &Vec3, what: &dyn Fn() -> String) -> crate::Result<Vec3> {
+        rotation::checked_unit_vec(v, what)
+    }
+    #[inline]
+    fn transform(pose: &Pose, v: &Vec3) -> Vec3 {
+        rotation::rotate(&pose.q, v)
+    }
+    fn kappa_from_angle(sigma: f64) -> f64 {
+        1.0 / (1.0 - sigma.cos())
+    }
+    fn ln_vmf_mode(kappa: f64) -> f64 {
+        // C₃(κ) e^κ = κ / (2π (1 − e^{−2κ})) (Eq. 2.20).
+        if kappa < 1e-8 {
+            return -(4.0 * PI).ln();
+        }
+        kappa.ln() - (2.0 * PI).ln() - special::ln_one_minus_exp_neg(2.0 * kappa)
+    }
+    fn ln_nuklei_orientation_integral(kappa: f64) -> f64 {
+        // ∫_{S²} e^{−κ(1−|μ·θ|)} dθ = 2 · 2π ∫₀¹ e^{−κ(1−u)} du = 4π (1 − e^{−κ}) / κ.
+        if kappa < 1e-8 {
+            return (4.0 * PI).ln();
+        }
+        (4.0 * PI).ln() + special::ln_one_minus_exp_neg(kappa) - kappa.ln()
+    }
+    fn sample_vmf(mu: &Vec3, kappa: f64, rng: &mut Rng) -> Vec3 {
+        let w = wood_w(3, kappa, rng);
+        let phi = 2.0 * PI * rng.uniform();
+        let s = (1.0 - w * w).max(0.0).sqrt();
+        // Orthonormal frame (e1, e2, μ).
+        let e1 = rotation::normalize3(&rotation::any_perpendicular(mu));
+        let e2 = rotation::cross(mu, &e1);
+        let (sp, cp) = phi.sin_cos();
+        let mut out = [0.0; 3];
+        for k in 0..3 {
+            out[k] = s * (cp * e1[k] + sp * e2[k]) + w * mu[k];
+        }
+        out
+    }
+    fn sample_uniform(rng: &mut Rng) -> Vec3 {
+        uniform_s2(rng)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Mean resultant length `E[μ·X]` of the vMF on S^{p−1}: `A_p(κ) = I_{p/2}(κ)/I_{p/2−1}(κ)`;
+    /// S²: `coth κ − 1/κ`; S³: `I₂(κ)/I₁(κ) = I₀/I₁ − 2/κ`.
+    fn mean_resultant_s2(k: f64) -> f64 {
+        1.0 / k.tanh() - 1.0 / k
+    }
+
+    #[test]
+    fn wood_s2_mean_resultant() {
+        let mut rng = Rng::stream(11, 0);
+        for kappa in [0.5, 5.0, 80.0] {
+            let n = 100_000;
+            let mu = rotation::normalize3(&[0.3, -0.4, 0.8]);
+            let mut s = 0.0;
+            let mut s2 = 0.0;
+            for _ in 0..n {
+                let x = Direction::sample_vmf(&mu, kappa, &mut rng);
+                assert!((rotation::norm3(&x) - 1.0).abs() < 1e-12);
+                let d = rotation::dot3(&x, &mu);
+                s += d;
+                s2 += d * d;
+            }
+            let mean = s / n as f64;
+            let sd = (s2 / n as f64 - mean * mean).sqrt();
+            let want = mean_resultant_s2(kappa);
+            assert!((mean - want).abs() < 5.0 * sd / (n as f64).sqrt(), "κ={kappa}: {mean} vs {want}");
+        }
+    }
+
+    #[test]
+    fn quaternion_kappa_hits_e_inverse_at_bandwidth() {
+        let sigma = 0.3;
+        let kappa = Quaternion::kappa_from_angle(sigma);
+        let q = rotation::from_axis_angle(&[0.0, 0.0, 1.0], sigma);
+        let val = (-kappa * (1.0 - q[0].abs())).exp();
+        assert!((val - (-1.0f64).exp()).abs() < 1e-12);
+    }
+}

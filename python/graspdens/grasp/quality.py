@@ -1,0 +1,128 @@
+"""Ferrari–Canny ε grasp quality (L1 grasp wrench space).
+
+Ferrari & Canny (1992), as used by GraspIt! and by the thesis (Section 5.4.2, SPEC §6).
+
+For contact ``i`` at position ``p_i`` with inward unit normal ``n_i`` (pointing from the
+contact *into* the object, i.e. the direction the hand pushes) and Coulomb friction ``μ_i``,
+the friction cone is linearised by ``m`` edges
+
+    f_ij = n_i + μ_i (cos φ_j t_i1 + sin φ_j t_i2),   φ_j = 2π j / m,
+
+(unit normal component, GraspIt's convention) with ``t_i1, t_i2`` an orthonormal tangent
+basis. Each edge yields the 6-D wrench
+
+    w_ij = [f_ij, (p_i − c) × f_ij / ρ]
+
+where ``c`` is the torque reference (the object's centre of mass) and ``ρ`` the object's
+maximum radius from ``c`` (so torques and forces have the same unit). The L1 grasp wrench
+space is the convex hull ``W = conv{w_ij}`` (the set of wrenches reachable with total normal
+force ≤ 1). ε is the signed distance from the origin to the nearest facet hyperplane of ``W``:
+
+    ε = min_k (−b_k)   for the facets  a_k · w + b_k ≤ 0,  ‖a_k‖ = 1,
+
+positive iff the origin is strictly inside ``W`` (force closure). When the origin is outside,
+at least one ``b_k > 0`` and ε < 0. A hull that is not full-dimensional (e.g. two antipodal
+contacts cannot resist torque about their common axis) has no interior: ε = 0.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import ConvexHull, QhullError
+
+__all__ = ["ferrari_canny", "contact_wrenches"]
+
+
+def _as_points(name: str, a) -> np.ndarray:
+    try:
+        arr = np.asarray(a, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise TypeError(f"{name} must be a numeric array of shape (n, 3)") from exc
+    if arr.ndim == 1 and arr.shape[0] == 3:
+        arr = arr[None, :]
+    if arr.ndim != 2 or arr.shape[1] != 3:
+        raise ValueError(f"{name} must have shape (n, 3), got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} contains NaN or infinite values")
+    return arr
+
+
+def _tangent_basis(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Orthonormal ``t1, t2`` perpendicular to each unit row of ``n`` (right-handed)."""
+    # Cross with the world axis least aligned with n: well conditioned for every n.
+    helper = np.zeros_like(n)
+    helper[np.arange(len(n)), np.argmin(np.abs(n), axis=1)] = 1.0
+    t1 = np.cross(n, helper)
+    t1 /= np.linalg.norm(t1, axis=1, keepdims=True)
+    t2 = np.cross(n, t1)
+    return t1, t2
+
+
+def contact_wrenches(points, normals, *, friction, center, radius, edges: int = 8) -> np.ndarray:
+    """Friction-cone edge wrenches ``(n·edges, 6)`` ``[f, τ/ρ]`` (see module doc).
+
+    ``friction`` is a scalar or one coefficient per contact; ``normals`` are normalised here.
+    """
+    p = _as_points("points", points)
+    n = _as_points("normals", normals)
+    if len(p) != len(n):
+        raise ValueError(f"points and normals differ in length: {len(p)} vs {len(n)}")
+    if len(p) == 0:
+        raise ValueError("no contacts: points and normals are empty")
+    if isinstance(edges, bool) or not isinstance(edges, (int, np.integer)):
+        raise TypeError(f"edges must be an int, got {type(edges).__name__}")
+    if edges < 3:
+        raise ValueError(f"edges must be >= 3 to span a friction cone, got {edges}")
+    mu = np.asarray(friction, dtype=np.float64)
+    if mu.ndim == 0:
+        mu = np.full(len(p), float(mu))
+    if mu.shape != (len(p),):
+        raise ValueError(f"friction must be a scalar or shape ({len(p)},), got {mu.shape}")
+    if not np.all(np.isfinite(mu)) or np.any(mu < 0):
+        raise ValueError("friction coefficients must be finite and >= 0")
+    c = _as_points("center", center)
+    if len(c) != 1:
+        raise ValueError("center must be a single 3-vector")
+    rho = float(radius)
+    if not np.isfinite(rho) or rho <= 0:
+        raise ValueError(f"radius must be a finite positive length (m), got {radius!r}")
+    norms = np.linalg.norm(n, axis=1, keepdims=True)
+    if np.any(norms < 1e-12):
+        raise ValueError("normals contains a zero vector")
+    n = n / norms
+
+    t1, t2 = _tangent_basis(n)
+    phi = 2.0 * np.pi * np.arange(edges) / edges
+    # (n, edges, 3): f_ij = n_i + mu_i (cos phi_j t1_i + sin phi_j t2_i)
+    f = (n[:, None, :]
+         + mu[:, None, None] * (np.cos(phi)[None, :, None] * t1[:, None, :]
+                                + np.sin(phi)[None, :, None] * t2[:, None, :]))
+    r = (p - c)[:, None, :]
+    tau = np.cross(np.broadcast_to(r, f.shape), f) / rho
+    return np.concatenate([f, tau], axis=2).reshape(-1, 6)
+
+
+def ferrari_canny(points, normals, *, friction, center, radius, edges: int = 8) -> float:
+    """Ferrari–Canny ε of a grasp (L1 wrench space); dimensionless, ε > 0 ⇔ force closure.
+
+    Parameters
+    ----------
+    points : (n, 3) contact positions (m), any frame shared with ``normals`` and ``center``.
+    normals : (n, 3) contact normals pointing from the contact **into** the object.
+    friction : Coulomb coefficient, scalar or (n,).
+    center : (3,) torque reference, the object's centre of mass (m).
+    radius : the object's maximum distance from ``center`` (m); torques are divided by it.
+    edges : friction-cone edges per contact (default 8, as GraspIt!).
+    """
+    w = contact_wrenches(points, normals, friction=friction, center=center,
+                         radius=radius, edges=edges)
+    # Full-dimensional test first: qhull would fail (or joggle) on a flat point set, and a
+    # flat hull has no interior, so the origin cannot be strictly inside it.
+    if len(w) < 7 or np.linalg.matrix_rank(w - w.mean(axis=0), tol=1e-9) < 6:
+        return 0.0
+    try:
+        hull = ConvexHull(w)
+    except QhullError:
+        return 0.0
+    # qhull facets: normal · x + offset <= 0 inside, unit normals -> -offset = distance.
+    return float(np.min(-hull.equations[:, -1]))
