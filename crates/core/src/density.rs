@@ -341,6 +341,10 @@ pub fn normalized_weights(weights: Option<&[f64]>, n: usize) -> crate::Result<Ve
     if !(sum > 0.0 && sum.is_finite()) {
         return Err(crate::invalid!("weights must have a positive finite sum, got {sum}"));
     }
+    // Weights that already sum to one (to rounding) are kept bit for bit: save/load round-trips.
+    if (sum - 1.0).abs() <= 1e-12 {
+        return Ok(w.to_vec());
+    }
     Ok(w.iter().map(|x| x / sum).collect())
 }
 

@@ -179,6 +179,10 @@ pub fn checked_unit_quat(q: &Quat, what: &dyn Fn() -> String) -> crate::Result<Q
             what()
         ));
     }
+    // Leave (numerically) unit input untouched so that save/load round-trips bit for bit.
+    if (n - 1.0).abs() <= 4.0 * f64::EPSILON {
+        return Ok(*q);
+    }
     Ok([q[0] / n, q[1] / n, q[2] / n, q[3] / n])
 }
 
@@ -193,6 +197,9 @@ pub fn checked_unit_vec(v: &Vec3, what: &dyn Fn() -> String) -> crate::Result<Ve
             "{} has a non-unit direction (norm {n:.9}); directions must have norm 1 (normalise them first)",
             what()
         ));
+    }
+    if (n - 1.0).abs() <= 4.0 * f64::EPSILON {
+        return Ok(*v);
     }
     Ok(scale3(v, 1.0 / n))
 }

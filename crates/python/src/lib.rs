@@ -1,1 +1,245 @@
+//! `graspdens._core`: thin PyO3 bindings of `graspdens-core`.
+//!
+//! This crate only converts arrays, checks shapes, releases the GIL around the work and turns
+//! core errors into `ValueError`. All mathematics lives in the core crate; the friendly Python
+//! API (defaults, seeds, save/load) lives in `python/graspdens/`.
 
+use graspdens_core as core;
+use graspdens_core::{correlation, density::row_len, Density, EvalMethod, Kernel, KernelKind, Orientation, Pose};
+use numpy::ndarray::Array2;
+use numpy::{IntoPyArray, PyArray1, PyArray2, PyReadonlyArray1, PyReadonlyArray2, PyUntypedArrayMethods};
+use pyo3::exceptions::PyValueError;
+use pyo3::prelude::*;
+
+fn value_error(e: core::InvalidInput) -> PyErr {
+    PyValueError::new_err(e.0)
+}
+
+/// Borrow a C-contiguous `(n, cols)` float64 array as a flat slice, naming it in errors.
+fn rows_of<'a>(a: &'a PyReadonlyArray2<'_, f64>, cols: usize, what: &str) -> PyResult<&'a [f64]> {
+    let shape = a.shape();
+    if shape[1] != cols {
+        return Err(PyValueError::new_err(format!("{what} must have shape (n, {cols}), got ({}, {})", shape[0], shape[1])));
+    }
+    a.as_slice().map_err(|_| PyValueError::new_err(format!("{what} must be C-contiguous")))
+}
+
+fn to_2d<'py>(py: Python<'py>, flat: Vec<f64>, cols: usize) -> Bound<'py, PyArray2<f64>> {
+    let n = flat.len() / cols;
+    Array2::from_shape_vec((n, cols), flat).expect("row-major buffer of n*cols").into_pyarray(py)
+}
+
+fn pose_of(a: &[f64], what: &str) -> PyResult<Pose> {
+    if a.len() != 7 {
+        return Err(PyValueError::new_err(format!("{what} must have 7 numbers [x y z qw qx qy qz], got {}", a.len())));
+    }
+    if a[..3].iter().any(|c| !c.is_finite()) {
+        return Err(PyValueError::new_err(format!("{what} has a non-finite translation")));
+    }
+    let q = core::rotation::checked_unit_quat(&[a[3], a[4], a[5], a[6]], &|| what.to_string()).map_err(value_error)?;
+    Ok(Pose { t: [a[0], a[1], a[2]], q })
+}
+
+fn poses_of(a: &PyReadonlyArray2<'_, f64>, what: &str) -> PyResult<Vec<Pose>> {
+    let rows = rows_of(a, 7, what)?;
+    rows.chunks_exact(7).enumerate().map(|(i, r)| pose_of(r, &format!("{what}[{i}]"))).collect()
+}
+
+macro_rules! density_class {
+    ($name:ident, $pyname:literal, $orient:ty) => {
+        #[doc = concat!("Rust-side ", $pyname, "; use `graspdens.", $pyname, "`, which wraps it.")]
+        #[pyclass(module = "graspdens._core", name = $pyname, frozen)]
+        pub struct $name {
+            inner: Density<$orient>,
+        }
+
+        impl $name {
+            const COLS: usize = row_len::<$orient>();
+        }
+
+        #[pymethods]
+        impl $name {
+            #[new]
+            #[pyo3(signature = (particles, weights, position_bandwidth, orientation_bandwidth, kernel, cutoff))]
+            fn new(
+                py: Python<'_>,
+                particles: PyReadonlyArray2<'_, f64>,
+                weights: Option<PyReadonlyArray1<'_, f64>>,
+                position_bandwidth: f64,
+                orientation_bandwidth: f64,
+                kernel: &str,
+                cutoff: f64,
+            ) -> PyResult<Self> {
+                let kind = KernelKind::parse(kernel).map_err(value_error)?;
+                let k = Kernel::<$orient>::new(kind, position_bandwidth, orientation_bandwidth, cutoff).map_err(value_error)?;
+                let rows = rows_of(&particles, Self::COLS, "particles")?;
+                let w = match &weights {
+                    Some(w) => Some(w.as_slice().map_err(|_| PyValueError::new_err("weights must be C-contiguous"))?),
+                    None => None,
+                };
+                let inner = py.detach(|| Density::<$orient>::from_rows(rows, w, k)).map_err(value_error)?;
+                Ok(Self { inner })
+            }
+
+            fn __len__(&self) -> usize {
+                self.inner.len()
+            }
+
+            /// Particle rows, shape (n, cols).
+            #[getter]
+            fn particles<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+                to_2d(py, self.inner.rows(), Self::COLS)
+            }
+
+            /// Weights, summing to one.
+            #[getter]
+            fn weights<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+                PyArray1::from_slice(py, self.inner.weights())
+            }
+
+            #[getter]
+            fn position_bandwidth(&self) -> f64 {
+                self.inner.kernel().sigma_t
+            }
+            #[getter]
+            fn orientation_bandwidth(&self) -> f64 {
+                self.inner.kernel().sigma_r
+            }
+            #[getter]
+            fn kappa(&self) -> f64 {
+                self.inner.kernel().kappa
+            }
+            #[getter]
+            fn cutoff(&self) -> f64 {
+                self.inner.kernel().cutoff
+            }
+            #[getter]
+            fn kernel(&self) -> &'static str {
+                self.inner.kernel().kind.name()
+            }
+            #[getter]
+            fn log_normalizer(&self) -> f64 {
+                self.inner.kernel().ln_normalizer()
+            }
+            #[getter]
+            fn truncation_bound(&self) -> f64 {
+                self.inner.kernel().truncation_bound()
+            }
+
+            fn evaluate<'py>(
+                &self,
+                py: Python<'py>,
+                points: PyReadonlyArray2<'py, f64>,
+                normalized: bool,
+                method: &str,
+            ) -> PyResult<Bound<'py, PyArray1<f64>>> {
+                let m = EvalMethod::parse(method).map_err(value_error)?;
+                let rows = rows_of(&points, Self::COLS, "points")?;
+                let out = py.detach(|| self.inner.evaluate(rows, m, normalized)).map_err(value_error)?;
+                Ok(PyArray1::from_vec(py, out))
+            }
+
+            fn sample<'py>(&self, py: Python<'py>, n: usize, seed: u64) -> Bound<'py, PyArray2<f64>> {
+                let out = py.detach(|| self.inner.sample(n, seed));
+                to_2d(py, out, Self::COLS)
+            }
+
+            fn resample(&self, py: Python<'_>, n: usize, seed: u64) -> PyResult<Self> {
+                let inner = py.detach(|| self.inner.resample(n, seed)).map_err(value_error)?;
+                Ok(Self { inner })
+            }
+
+            fn transformed(&self, py: Python<'_>, pose: PyReadonlyArray1<'_, f64>) -> PyResult<Self> {
+                let p = pose_of(pose.as_slice().map_err(|_| PyValueError::new_err("pose must be contiguous"))?, "pose")?;
+                Ok(Self { inner: py.detach(|| self.inner.transformed(&p)) })
+            }
+
+            /// Same particles, new bandwidths / kernel.
+            fn with_kernel(&self, position_bandwidth: f64, orientation_bandwidth: f64, kernel: &str, cutoff: f64) -> PyResult<Self> {
+                let kind = KernelKind::parse(kernel).map_err(value_error)?;
+                let k = Kernel::<$orient>::new(kind, position_bandwidth, orientation_bandwidth, cutoff).map_err(value_error)?;
+                Ok(Self { inner: self.inner.with_kernel(k) })
+            }
+
+            fn integrate_product(&self, py: Python<'_>, other: &Self, n: usize, seed: u64, method: &str) -> PyResult<f64> {
+                let m = EvalMethod::parse(method).map_err(value_error)?;
+                py.detach(|| correlation::integrate_product(&self.inner, &other.inner, n, seed, m)).map_err(value_error)
+            }
+
+            fn cross_correlation<'py>(
+                &self,
+                py: Python<'py>,
+                other: &Self,
+                poses: PyReadonlyArray2<'py, f64>,
+                n: usize,
+                seed: u64,
+                method: &str,
+                normalized: bool,
+            ) -> PyResult<Bound<'py, PyArray1<f64>>> {
+                let m = EvalMethod::parse(method).map_err(value_error)?;
+                let poses = poses_of(&poses, "poses")?;
+                let out = py
+                    .detach(|| correlation::cross_correlation(&self.inner, &other.inner, &poses, n, seed, m, normalized))
+                    .map_err(value_error)?;
+                Ok(PyArray1::from_vec(py, out))
+            }
+
+            fn sample_cross_correlation<'py>(&self, py: Python<'py>, other: &Self, n: usize, seed: u64) -> Bound<'py, PyArray2<f64>> {
+                let poses = py.detach(|| correlation::sample_cross_correlation(&self.inner, &other.inner, n, seed));
+                let flat: Vec<f64> = poses.iter().flat_map(|p| p.to_array()).collect();
+                to_2d(py, flat, 7)
+            }
+        }
+    };
+}
+
+density_class!(SE3DensityCore, "SE3Density", core::Quaternion);
+density_class!(R3S2DensityCore, "R3S2Density", core::Direction);
+
+/// Use `n` worker threads for parallel work (0: one per core).
+#[pyfunction]
+fn set_num_threads(n: usize) -> PyResult<()> {
+    core::parallel::set_num_threads(n).map_err(value_error)
+}
+
+/// Number of worker threads parallel work uses.
+#[pyfunction]
+fn num_threads() -> usize {
+    core::parallel::num_threads()
+}
+
+/// `I₁(x) e^{−x}` (exposed for tests against an independent implementation).
+#[pyfunction]
+fn bessel_i1e(x: f64) -> PyResult<f64> {
+    if !(x.is_finite() && x >= 0.0) {
+        return Err(PyValueError::new_err(format!("bessel_i1e needs a finite x >= 0, got {x}")));
+    }
+    Ok(core::special::bessel_i1e(x))
+}
+
+/// vMF concentration for a bandwidth angle on S³ (`"quaternion"`) or S² (`"direction"`).
+#[pyfunction]
+fn kappa_from_angle(space: &str, angle: f64) -> PyResult<f64> {
+    if !(angle.is_finite() && angle > 0.0) {
+        return Err(PyValueError::new_err(format!("angle must be positive, got {angle}")));
+    }
+    match space {
+        "quaternion" => Ok(core::Quaternion::kappa_from_angle(angle)),
+        "direction" => Ok(core::Direction::kappa_from_angle(angle)),
+        other => Err(PyValueError::new_err(format!("space must be \"quaternion\" or \"direction\", got {other:?}"))),
+    }
+}
+
+#[pymodule]
+fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<SE3DensityCore>()?;
+    m.add_class::<R3S2DensityCore>()?;
+    m.add_function(wrap_pyfunction!(set_num_threads, m)?)?;
+    m.add_function(wrap_pyfunction!(num_threads, m)?)?;
+    m.add_function(wrap_pyfunction!(bessel_i1e, m)?)?;
+    m.add_function(wrap_pyfunction!(kappa_from_angle, m)?)?;
+    m.add("DEFAULT_CUTOFF", core::kernel::DEFAULT_CUTOFF)?;
+    m.add("AUTO_TREE_MIN_PARTICLES", core::density::AUTO_TREE_MIN_PARTICLES)?;
+    m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    Ok(())
+}

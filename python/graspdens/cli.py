@@ -1,0 +1,47 @@
+"""The ``graspdens`` command."""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+
+def _demo(args: argparse.Namespace) -> int:
+    from .demo import run
+
+    run(args.out, n_particles=args.particles, n_samples=args.samples, seed=args.seed)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="graspdens", description="Learning to grasp from experience (Detry 2010).")
+    sub = ap.add_subparsers(dest="command", required=True)
+    demo = sub.add_parser("demo", help="run the quick-start demo (figure + summary)")
+    demo.add_argument("--out", default="out/demo", help="output directory (default: out/demo)")
+    demo.add_argument("--particles", type=int, default=500)
+    demo.add_argument("--samples", type=int, default=20_000)
+    demo.add_argument("--seed", type=int, default=0)
+    demo.set_defaults(func=_demo)
+    # Subcommands contributed by subpackages, each registering itself through add_parser().
+    for module in ("graspdens.grasp.cli", "graspdens.pose_cli"):
+        try:
+            mod = importlib.import_module(module)
+        except ModuleNotFoundError as e:
+            if e.name and module.startswith(e.name):
+                continue
+            raise
+        mod.add_parser(sub)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except (ValueError, TypeError, FileNotFoundError) as e:
+        print(f"graspdens {args.command}: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
