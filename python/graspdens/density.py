@@ -308,7 +308,13 @@ def load_density(path: str | os.PathLike[str]) -> SE3Density | R3S2Density:
     if not path.exists():
         raise FileNotFoundError(f"no density file at {path}")
     try:
-        with np.load(path, allow_pickle=False) as z:
+        z = np.load(path, allow_pickle=False)
+    except (OSError, EOFError, ValueError) as e:
+        raise ValueError(f"{path} is not a readable .npz density file: {e}") from None
+    if not isinstance(z, np.lib.npyio.NpzFile):
+        raise ValueError(f"{path} is not a graspdens density file (a plain .npy array)")
+    with z:
+        try:
             fmt = str(z["format"])
             if fmt != _FORMAT:
                 raise ValueError(f"{path}: unknown format {fmt!r} (expected {_FORMAT!r})")
@@ -317,9 +323,5 @@ def load_density(path: str | os.PathLike[str]) -> SE3Density | R3S2Density:
                 raise ValueError(f"{path}: unknown density type {name!r}")
             return _rebuild(name, z["particles"], z["weights"], float(z["position_bandwidth"]),
                             float(z["orientation_bandwidth"]), str(z["kernel"]), float(z["cutoff"]))
-    except KeyError as e:
-        raise ValueError(f"{path} is not a graspdens density file (missing {e})") from None
-    except (OSError, EOFError) as e:
-        if isinstance(e, FileNotFoundError):
-            raise
-        raise ValueError(f"{path} is not a readable .npz density file: {e}") from None
+        except KeyError as e:
+            raise ValueError(f"{path} is not a graspdens density file (missing {e})") from None

@@ -19,11 +19,19 @@ use rayon::prelude::*;
 /// How a pair of particles of one orientation space determines the motion between them.
 pub trait Alignment: Orientation {
     /// A rigid motion `x` with `x ∘ a = b`; random where not unique.
-    fn align(a: &(rotation::Vec3, Self::Value), b: &(rotation::Vec3, Self::Value), rng: &mut Rng) -> Pose;
+    fn align(
+        a: &(rotation::Vec3, Self::Value),
+        b: &(rotation::Vec3, Self::Value),
+        rng: &mut Rng,
+    ) -> Pose;
 }
 
 impl Alignment for Quaternion {
-    fn align(a: &(rotation::Vec3, Self::Value), b: &(rotation::Vec3, Self::Value), _rng: &mut Rng) -> Pose {
+    fn align(
+        a: &(rotation::Vec3, Self::Value),
+        b: &(rotation::Vec3, Self::Value),
+        _rng: &mut Rng,
+    ) -> Pose {
         // x = b ∘ a⁻¹: with a = (tₐ, qₐ), b = (t_b, q_b), q = q_b qₐ*, t = t_b − R(q) tₐ.
         let q = rotation::qmul(&b.1, &rotation::qconj(&a.1));
         let t = rotation::sub3(&b.0, &rotation::rotate(&q, &a.0));
@@ -32,7 +40,11 @@ impl Alignment for Quaternion {
 }
 
 impl Alignment for Direction {
-    fn align(a: &(rotation::Vec3, Self::Value), b: &(rotation::Vec3, Self::Value), rng: &mut Rng) -> Pose {
+    fn align(
+        a: &(rotation::Vec3, Self::Value),
+        b: &(rotation::Vec3, Self::Value),
+        rng: &mut Rng,
+    ) -> Pose {
         // Shortest rotation nₐ → n_b, then a uniform spin about n_b.
         let align = rotation::rotation_between(&a.1, &b.1);
         let spin = rotation::from_axis_angle(&b.1, 2.0 * std::f64::consts::PI * rng.uniform());
@@ -43,7 +55,13 @@ impl Alignment for Direction {
 }
 
 /// `∫ f g` by Monte Carlo with `n` draws from `g`; densities normalised (Eq. 2.22).
-pub fn integrate_product<O: Orientation>(f: &Density<O>, g: &Density<O>, n: usize, seed: u64, method: EvalMethod) -> crate::Result<f64> {
+pub fn integrate_product<O: Orientation>(
+    f: &Density<O>,
+    g: &Density<O>,
+    n: usize,
+    seed: u64,
+    method: EvalMethod,
+) -> crate::Result<f64> {
     if n == 0 {
         return Err(crate::invalid!("n_samples must be >= 1"));
     }
@@ -54,7 +72,10 @@ pub fn integrate_product<O: Orientation>(f: &Density<O>, g: &Density<O>, n: usiz
         draws
             .par_chunks(d * 256)
             .map(|chunk| {
-                chunk.chunks_exact(d).map(|r| f.value_at(&[r[0], r[1], r[2]], &O::from_slice(&r[3..]), method)).sum::<f64>()
+                chunk
+                    .chunks_exact(d)
+                    .map(|r| f.value_at(&[r[0], r[1], r[2]], &O::from_slice(&r[3..]), method))
+                    .sum::<f64>()
             })
             .collect::<Vec<f64>>()
             .iter()
@@ -78,13 +99,24 @@ pub fn cross_correlation<O: Orientation>(
         return Err(crate::invalid!("n_samples must be >= 1"));
     }
     let d = 3 + O::DIM;
-    let draws: Vec<_> = f.sample(n, seed).chunks_exact(d).map(|r| ([r[0], r[1], r[2]], O::from_slice(&r[3..]))).collect();
-    let scale = if normalized { g.kernel().ln_normalizer().exp() } else { 1.0 };
+    let draws: Vec<_> = f
+        .sample(n, seed)
+        .chunks_exact(d)
+        .map(|r| ([r[0], r[1], r[2]], O::from_slice(&r[3..])))
+        .collect();
+    let scale = if normalized {
+        g.kernel().ln_normalizer().exp()
+    } else {
+        1.0
+    };
     Ok(parallel::install(|| {
         poses
             .par_iter()
             .map(|x| {
-                let s: f64 = draws.iter().map(|(p, o)| g.value_at(&x.apply(p), &O::transform(x, o), method)).sum();
+                let s: f64 = draws
+                    .iter()
+                    .map(|(p, o)| g.value_at(&x.apply(p), &O::transform(x, o), method))
+                    .sum();
                 scale * s / n as f64
             })
             .collect()
@@ -92,7 +124,12 @@ pub fn cross_correlation<O: Orientation>(
 }
 
 /// `n` poses drawn from the cross-correlation of `f` and `g` (Section 2.3.2).
-pub fn sample_cross_correlation<O: Alignment>(f: &Density<O>, g: &Density<O>, n: usize, seed: u64) -> Vec<Pose> {
+pub fn sample_cross_correlation<O: Alignment>(
+    f: &Density<O>,
+    g: &Density<O>,
+    n: usize,
+    seed: u64,
+) -> Vec<Pose> {
     let d = 3 + O::DIM;
     // Independent streams for f, g and the spins: seeds derived from `seed`, fixed per role.
     let yf = f.sample(n, seed);

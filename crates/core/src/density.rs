@@ -40,18 +40,23 @@ impl EvalMethod {
             "auto" => Ok(EvalMethod::Auto),
             "linear" => Ok(EvalMethod::Linear),
             "kdtree" | "tree" => Ok(EvalMethod::Tree),
-            other => Err(crate::invalid!("method must be \"auto\", \"linear\" or \"kdtree\", got {other:?}")),
+            other => Err(crate::invalid!(
+                "method must be \"auto\", \"linear\" or \"kdtree\", got {other:?}"
+            )),
         }
     }
 }
 
-/// Particles in kd-tree order, for cache-friendly radius queries.
+/// Particles in kd-tree order, structure-of-arrays, for cache-friendly radius queries whose inner
+/// loop the compiler vectorises.
 #[derive(Debug, Clone)]
 struct TreeView<O: Orientation> {
     tree: KdTree,
     positions: Vec<Vec3>,
     orientations: Vec<O::Value>,
     weights: Vec<f64>,
+    /// Columns x, y, z, then the D orientation components.
+    columns: Vec<Vec<f64>>,
 }
 
 /// A weighted particle set with its kernel.
@@ -73,38 +78,60 @@ pub const fn row_len<O: Orientation>() -> usize {
 impl<O: Orientation> Density<O> {
     /// Build from row-major particle rows (`n × (3 + D)` numbers) and optional non-negative
     /// weights (normalised to sum 1; uniform when `None`). Validates everything.
-    pub fn from_rows(rows: &[f64], weights: Option<&[f64]>, kernel: Kernel<O>) -> crate::Result<Self> {
+    pub fn from_rows(
+        rows: &[f64],
+        weights: Option<&[f64]>,
+        kernel: Kernel<O>,
+    ) -> crate::Result<Self> {
         let d = row_len::<O>();
         if rows.len() % d != 0 {
             return Err(crate::invalid!("particles must have {d} columns per row"));
         }
         let n = rows.len() / d;
         if n == 0 {
-            return Err(crate::invalid!("a density needs at least one particle, got an empty set"));
+            return Err(crate::invalid!(
+                "a density needs at least one particle, got an empty set"
+            ));
         }
         let mut positions = Vec::with_capacity(n);
         let mut orientations = Vec::with_capacity(n);
         for (i, row) in rows.chunks_exact(d).enumerate() {
             let p = [row[0], row[1], row[2]];
             if p.iter().any(|c| !c.is_finite()) {
-                return Err(crate::invalid!("particles[{i}] has a non-finite position {p:?}"));
+                return Err(crate::invalid!(
+                    "particles[{i}] has a non-finite position {p:?}"
+                ));
             }
             positions.push(p);
-            orientations.push(O::checked(&O::from_slice(&row[3..]), &|| format!("particles[{i}]"))?);
+            orientations.push(O::checked(&O::from_slice(&row[3..]), &|| {
+                format!("particles[{i}]")
+            })?);
         }
         let weights = normalized_weights(weights, n)?;
         Ok(Self::from_parts(positions, orientations, weights, kernel))
     }
 
     /// Build from validated parts; `weights` must be non-negative and sum to 1.
-    pub(crate) fn from_parts(positions: Vec<Vec3>, orientations: Vec<O::Value>, weights: Vec<f64>, kernel: Kernel<O>) -> Self {
+    pub(crate) fn from_parts(
+        positions: Vec<Vec3>,
+        orientations: Vec<O::Value>,
+        weights: Vec<f64>,
+        kernel: Kernel<O>,
+    ) -> Self {
         let mut cumulative = Vec::with_capacity(weights.len());
         let mut acc = 0.0;
         for w in &weights {
             acc += w;
             cumulative.push(acc);
         }
-        Density { positions, orientations, weights, cumulative, kernel, tree: OnceLock::new() }
+        Density {
+            positions,
+            orientations,
+            weights,
+            cumulative,
+            kernel,
+            tree: OnceLock::new(),
+        }
     }
 
     pub fn len(&self) -> usize {
@@ -140,17 +167,40 @@ impl<O: Orientation> Density<O> {
 
     /// The same density with another kernel (bandwidths), sharing nothing mutable.
     pub fn with_kernel(&self, kernel: Kernel<O>) -> Self {
-        Self::from_parts(self.positions.clone(), self.orientations.clone(), self.weights.clone(), kernel)
+        Self::from_parts(
+            self.positions.clone(),
+            self.orientations.clone(),
+            self.weights.clone(),
+            kernel,
+        )
     }
 
     fn tree_view(&self) -> &TreeView<O> {
         self.tree.get_or_init(|| {
             let tree = KdTree::build(&self.positions);
             let order = tree.order();
+            let positions: Vec<Vec3> = order.iter().map(|&i| self.positions[i as usize]).collect();
+            let orientations: Vec<O::Value> = order
+                .iter()
+                .map(|&i| self.orientations[i as usize])
+                .collect();
+            let mut columns: Vec<Vec<f64>> = (0..3)
+                .map(|k| positions.iter().map(|p| p[k]).collect())
+                .collect();
+            let mut buf = [0.0; 4];
+            let mut ocols = vec![Vec::with_capacity(positions.len()); O::DIM];
+            for o in &orientations {
+                O::write(o, &mut buf);
+                for (k, col) in ocols.iter_mut().enumerate() {
+                    col.push(buf[k]);
+                }
+            }
+            columns.extend(ocols);
             TreeView {
-                positions: order.iter().map(|&i| self.positions[i as usize]).collect(),
-                orientations: order.iter().map(|&i| self.orientations[i as usize]).collect(),
+                positions,
+                orientations,
                 weights: order.iter().map(|&i| self.weights[i as usize]).collect(),
+                columns,
                 tree,
             }
         })
@@ -190,41 +240,115 @@ impl<O: Orientation> Density<O> {
         let r = k.support_radius();
         let r2 = r * r;
         let mut sum = 0.0;
-        view.tree.for_each_leaf_near(p, r2, |start, end| {
-            for i in start..end {
-                let q = &view.positions[i];
-                let d2 = (q[0] - p[0]).powi(2) + (q[1] - p[1]).powi(2) + (q[2] - p[2]).powi(2);
-                if d2 < r2 {
-                    sum += view.weights[i] * k.value_truncated(d2, O::dot(&view.orientations[i], o));
-                }
+        match k.kind {
+            KernelKind::Gaussian => {
+                // Two passes per leaf: exponents of every candidate (branch-free, vectorised over
+                // the columns), then exponentials of the few kept. The truncation test on the
+                // exponent also rejects points outside the ball: there −d²/(2σ²) < −c²/2.
+                let min_e = k.min_exponent();
+                let mut ob = [0.0; 4];
+                O::write(o, &mut ob);
+                let c = &view.columns;
+                let mut e = [0.0f64; crate::kdtree::LEAF_SIZE];
+                let mut a = [0.0f64; crate::kdtree::LEAF_SIZE];
+                view.tree.for_each_leaf_near(p, r2, |leaf_start, leaf_end| {
+                    // A leaf of identical points may exceed LEAF_SIZE: walk it in blocks.
+                    for start in (leaf_start..leaf_end).step_by(crate::kdtree::LEAF_SIZE) {
+                        let end = (start + crate::kdtree::LEAF_SIZE).min(leaf_end);
+                        let len = end - start;
+                        let (x, y, z) = (&c[0][start..end], &c[1][start..end], &c[2][start..end]);
+                        for j in 0..len {
+                            let d2 = (x[j] - p[0]).powi(2)
+                                + (y[j] - p[1]).powi(2)
+                                + (z[j] - p[2]).powi(2);
+                            let mut dot = 0.0;
+                            for (m, obm) in ob.iter().enumerate().take(O::DIM) {
+                                dot += c[3 + m][start + j] * obm;
+                            }
+                            let aj = dot.abs().min(1.0);
+                            a[j] = aj;
+                            e[j] = k.gaussian_exponent(d2, aj);
+                        }
+                        for j in 0..len {
+                            if e[j] >= min_e {
+                                sum +=
+                                    view.weights[start + j] * k.gaussian_from_exponent(e[j], a[j]);
+                            }
+                        }
+                    }
+                });
             }
-        });
+            KernelKind::Nuklei => view.tree.for_each_leaf_near(p, r2, |start, end| {
+                for i in start..end {
+                    let q = &view.positions[i];
+                    let d2 = (q[0] - p[0]).powi(2) + (q[1] - p[1]).powi(2) + (q[2] - p[2]).powi(2);
+                    if d2 < r2 {
+                        sum += view.weights[i] * k.value(d2, O::dot(&view.orientations[i], o));
+                    }
+                }
+            }),
+        }
         sum
     }
 
     /// Evaluate at row-major query rows (`m × (3 + D)`), in parallel; normalised values integrate
     /// to one over R³ × S^{D−1}. Each value is summed by one thread in a fixed order, so results
     /// do not depend on the number of threads.
-    pub fn evaluate(&self, rows: &[f64], method: EvalMethod, normalized: bool) -> crate::Result<Vec<f64>> {
+    pub fn evaluate(
+        &self,
+        rows: &[f64],
+        method: EvalMethod,
+        normalized: bool,
+    ) -> crate::Result<Vec<f64>> {
         let d = row_len::<O>();
         if rows.len() % d != 0 {
             return Err(crate::invalid!("points must have {d} columns per row"));
         }
         let queries = parse_rows::<O>(rows, "points")?;
-        let scale = if normalized { self.kernel.ln_normalizer().exp() } else { 1.0 };
+        let scale = if normalized {
+            self.kernel.ln_normalizer().exp()
+        } else {
+            1.0
+        };
         if matches!(self.resolve(method), EvalMethod::Tree) {
             self.tree_view();
         }
-        Ok(parallel::install(|| {
-            queries.par_iter().with_min_len(64).map(|(p, o)| scale * self.value_at(p, o, method)).collect()
-        }))
+        if !matches!(self.resolve(method), EvalMethod::Tree) || queries.len() < 256 {
+            return Ok(parallel::install(|| {
+                queries
+                    .par_iter()
+                    .with_min_len(64)
+                    .map(|(p, o)| scale * self.value_at(p, o, method))
+                    .collect()
+            }));
+        }
+        // Tree queries in spatial (Morton) order: consecutive queries touch the same leaves, which
+        // then stay in cache. Values are written back in input order, so nothing else changes.
+        let order = morton_order(&queries);
+        let mut out = vec![0.0; queries.len()];
+        let sorted: Vec<f64> = parallel::install(|| {
+            order
+                .par_iter()
+                .with_min_len(64)
+                .map(|&i| {
+                    let (p, o) = &queries[i as usize];
+                    scale * self.value_tree(p, o)
+                })
+                .collect()
+        });
+        for (v, &i) in sorted.iter().zip(&order) {
+            out[i as usize] = *v;
+        }
+        Ok(out)
     }
 
     /// Pick a particle index ∝ weight from a uniform `u ∈ [0, 1)` (Eq. 2.3).
     #[inline]
     pub fn pick(&self, u: f64) -> usize {
         let target = u * self.cumulative[self.len() - 1];
-        self.cumulative.partition_point(|&c| c <= target).min(self.len() - 1)
+        self.cumulative
+            .partition_point(|&c| c <= target)
+            .min(self.len() - 1)
     }
 
     /// One draw from the kernel density: a particle ∝ weight, then its kernel (Section 2.2.3).
@@ -236,7 +360,11 @@ impl<O: Orientation> Density<O> {
         let p = match k.kind {
             KernelKind::Gaussian => {
                 let s = k.sigma_t;
-                [c[0] + s * rng.normal(), c[1] + s * rng.normal(), c[2] + s * rng.normal()]
+                [
+                    c[0] + s * rng.normal(),
+                    c[1] + s * rng.normal(),
+                    c[2] + s * rng.normal(),
+                ]
             }
             KernelKind::Nuklei => {
                 let off = sample_triangular_ball(2.0 * k.sigma_t, rng);
@@ -265,14 +393,16 @@ impl<O: Orientation> Density<O> {
         let d = row_len::<O>();
         let mut out = vec![0.0; n * d];
         parallel::install(|| {
-            out.par_chunks_mut(SAMPLE_CHUNK * d).enumerate().for_each(|(chunk, rows)| {
-                let mut rng = Rng::stream(seed, chunk as u64);
-                for row in rows.chunks_exact_mut(d) {
-                    let (p, o) = self.draw(&mut rng);
-                    row[..3].copy_from_slice(&p);
-                    O::write(&o, &mut row[3..]);
-                }
-            })
+            out.par_chunks_mut(SAMPLE_CHUNK * d)
+                .enumerate()
+                .for_each(|(chunk, rows)| {
+                    let mut rng = Rng::stream(seed, chunk as u64);
+                    for row in rows.chunks_exact_mut(d) {
+                        let (p, o) = self.draw(&mut rng);
+                        row[..3].copy_from_slice(&p);
+                        O::write(&o, &mut row[3..]);
+                    }
+                })
         });
         out
     }
@@ -297,22 +427,79 @@ impl<O: Orientation> Density<O> {
             positions.push(self.positions[i]);
             orientations.push(self.orientations[i]);
         }
-        Ok(Self::from_parts(positions, orientations, vec![1.0 / n as f64; n], self.kernel))
+        Ok(Self::from_parts(
+            positions,
+            orientations,
+            vec![1.0 / n as f64; n],
+            self.kernel,
+        ))
     }
 
     /// The density of `T(x)` for `x` drawn from this one, `T` the rigid motion `pose`:
     /// positions `R p + t`, orientations `q_pose ⊗ q` (SE(3)) or `R n` (R³×S²).
     pub fn transformed(&self, pose: &Pose) -> Self {
         let positions = self.positions.iter().map(|p| pose.apply(p)).collect();
-        let orientations = self.orientations.iter().map(|o| O::transform(pose, o)).collect();
+        let orientations = self
+            .orientations
+            .iter()
+            .map(|o| O::transform(pose, o))
+            .collect();
         Self::from_parts(positions, orientations, self.weights.clone(), self.kernel)
     }
+}
+
+/// Indices of `queries` sorted by the Morton (Z-order) code of their positions, quantised to 2²¹
+/// cells per axis over the queries' bounding box.
+fn morton_order<T>(queries: &[(Vec3, T)]) -> Vec<u32> {
+    let mut lo = [f64::INFINITY; 3];
+    let mut hi = [f64::NEG_INFINITY; 3];
+    for (p, _) in queries {
+        for k in 0..3 {
+            lo[k] = lo[k].min(p[k]);
+            hi[k] = hi[k].max(p[k]);
+        }
+    }
+    let scale: Vec<f64> = (0..3)
+        .map(|k| {
+            if hi[k] > lo[k] {
+                2_097_151.0 / (hi[k] - lo[k])
+            } else {
+                0.0
+            }
+        })
+        .collect();
+    let spread = |v: u64| -> u64 {
+        // Interleave the 21 low bits of v with two zero bits between each.
+        let mut x = v & 0x1F_FFFF;
+        x = (x | x << 32) & 0x1F_0000_0000_FFFF;
+        x = (x | x << 16) & 0x1F_0000_FF00_00FF;
+        x = (x | x << 8) & 0x100F_00F0_0F00_F00F;
+        x = (x | x << 4) & 0x10C3_0C30_C30C_30C3;
+        (x | x << 2) & 0x1249_2492_4924_9249
+    };
+    let mut keyed: Vec<(u64, u32)> = queries
+        .iter()
+        .enumerate()
+        .map(|(i, (p, _))| {
+            let c: Vec<u64> = (0..3).map(|k| ((p[k] - lo[k]) * scale[k]) as u64).collect();
+            (
+                spread(c[0]) | spread(c[1]) << 1 | spread(c[2]) << 2,
+                i as u32,
+            )
+        })
+        .collect();
+    keyed.sort_unstable();
+    keyed.into_iter().map(|(_, i)| i).collect()
 }
 
 /// `x ~ (1 − |x|/h)₊` on R³: radius with density ∝ (1 − r/h) r², by rejection from the uniform ball.
 fn sample_triangular_ball(h: f64, rng: &mut Rng) -> Vec3 {
     loop {
-        let v = [2.0 * rng.uniform() - 1.0, 2.0 * rng.uniform() - 1.0, 2.0 * rng.uniform() - 1.0];
+        let v = [
+            2.0 * rng.uniform() - 1.0,
+            2.0 * rng.uniform() - 1.0,
+            2.0 * rng.uniform() - 1.0,
+        ];
         let r = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
         if r <= 1.0 && rng.uniform() < 1.0 - r {
             return [h * v[0], h * v[1], h * v[2]];
@@ -326,7 +513,10 @@ pub fn normalized_weights(weights: Option<&[f64]>, n: usize) -> crate::Result<Ve
         return Ok(vec![1.0 / n as f64; n]);
     };
     if w.len() != n {
-        return Err(crate::invalid!("weights has {} entries but there are {n} particles", w.len()));
+        return Err(crate::invalid!(
+            "weights has {} entries but there are {n} particles",
+            w.len()
+        ));
     }
     let mut sum = 0.0;
     for (i, &x) in w.iter().enumerate() {
@@ -334,12 +524,16 @@ pub fn normalized_weights(weights: Option<&[f64]>, n: usize) -> crate::Result<Ve
             return Err(crate::invalid!("weights[{i}] is not finite ({x})"));
         }
         if x < 0.0 {
-            return Err(crate::invalid!("weights[{i}] is negative ({x}); weights must be >= 0"));
+            return Err(crate::invalid!(
+                "weights[{i}] is negative ({x}); weights must be >= 0"
+            ));
         }
         sum += x;
     }
     if !(sum > 0.0 && sum.is_finite()) {
-        return Err(crate::invalid!("weights must have a positive finite sum, got {sum}"));
+        return Err(crate::invalid!(
+            "weights must have a positive finite sum, got {sum}"
+        ));
     }
     // Weights that already sum to one (to rounding) are kept bit for bit: save/load round-trips.
     if (sum - 1.0).abs() <= 1e-12 {
@@ -349,16 +543,24 @@ pub fn normalized_weights(weights: Option<&[f64]>, n: usize) -> crate::Result<Ve
 }
 
 /// Parse and validate row-major rows into (position, orientation) pairs; `what` names them.
-pub fn parse_rows<O: Orientation>(rows: &[f64], what: &str) -> crate::Result<Vec<(Vec3, O::Value)>> {
+pub fn parse_rows<O: Orientation>(
+    rows: &[f64],
+    what: &str,
+) -> crate::Result<Vec<(Vec3, O::Value)>> {
     let d = row_len::<O>();
     rows.chunks_exact(d)
         .enumerate()
         .map(|(i, row)| {
             let p = [row[0], row[1], row[2]];
             if p.iter().any(|c| !c.is_finite()) {
-                return Err(crate::invalid!("{what}[{i}] has a non-finite position {p:?}"));
+                return Err(crate::invalid!(
+                    "{what}[{i}] has a non-finite position {p:?}"
+                ));
             }
-            Ok((p, O::checked(&O::from_slice(&row[3..]), &|| format!("{what}[{i}]"))?))
+            Ok((
+                p,
+                O::checked(&O::from_slice(&row[3..]), &|| format!("{what}[{i}]"))?,
+            ))
         })
         .collect()
 }

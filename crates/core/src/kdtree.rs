@@ -8,7 +8,7 @@
 use crate::rotation::Vec3;
 
 /// Points per leaf: small enough to prune, large enough to amortise the traversal.
-const LEAF_SIZE: usize = 12;
+pub const LEAF_SIZE: usize = 16;
 const NO_CHILD: u32 = u32::MAX;
 
 #[derive(Debug, Clone)]
@@ -97,13 +97,17 @@ fn build_node(points: &[Vec3], order: &mut [u32], offset: usize, nodes: &mut Vec
         right: NO_CHILD,
     });
     let extent = [hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]];
-    let axis = (0..3).max_by(|&a, &b| extent[a].total_cmp(&extent[b])).unwrap();
+    let axis = (0..3)
+        .max_by(|&a, &b| extent[a].total_cmp(&extent[b]))
+        .unwrap();
     // Depth is bounded by log2(n) since splits are at the median; identical points stop early.
     if order.len() <= LEAF_SIZE || extent[axis] == 0.0 {
         return id;
     }
     let mid = order.len() / 2;
-    order.select_nth_unstable_by(mid, |&a, &b| points[a as usize][axis].total_cmp(&points[b as usize][axis]));
+    order.select_nth_unstable_by(mid, |&a, &b| {
+        points[a as usize][axis].total_cmp(&points[b as usize][axis])
+    });
     let (left_part, right_part) = order.split_at_mut(mid);
     let left = build_node(points, left_part, offset, nodes);
     let right = build_node(points, right_part, offset + mid, nodes);
@@ -120,7 +124,9 @@ mod tests {
     #[test]
     fn radius_query_finds_exactly_the_brute_force_set() {
         let mut rng = Rng::stream(5, 0);
-        let pts: Vec<Vec3> = (0..3000).map(|_| [rng.uniform(), rng.uniform(), 0.1 * rng.uniform()]).collect();
+        let pts: Vec<Vec3> = (0..3000)
+            .map(|_| [rng.uniform(), rng.uniform(), 0.1 * rng.uniform()])
+            .collect();
         let tree = KdTree::build(&pts);
         let mut seen = vec![false; pts.len()];
         for &o in tree.order() {
@@ -143,7 +149,12 @@ mod tests {
             });
             found.sort();
             let brute: Vec<u32> = (0..pts.len() as u32)
-                .filter(|&i| (0..3).map(|j| (pts[i as usize][j] - q[j]).powi(2)).sum::<f64>() <= r2)
+                .filter(|&i| {
+                    (0..3)
+                        .map(|j| (pts[i as usize][j] - q[j]).powi(2))
+                        .sum::<f64>()
+                        <= r2
+                })
                 .collect();
             assert_eq!(found, brute);
         }

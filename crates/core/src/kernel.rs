@@ -43,7 +43,9 @@ impl KernelKind {
         match name {
             "gaussian" => Ok(KernelKind::Gaussian),
             "nuklei" => Ok(KernelKind::Nuklei),
-            other => Err(crate::invalid!("kernel must be \"gaussian\" or \"nuklei\", got {other:?}")),
+            other => Err(crate::invalid!(
+                "kernel must be \"gaussian\" or \"nuklei\", got {other:?}"
+            )),
         }
     }
     pub fn name(&self) -> &'static str {
@@ -77,17 +79,25 @@ impl<O: Orientation> Kernel<O> {
     /// Validate bandwidths (`σ_t > 0` metres, `0 < σ_r ≤ π` radians, cutoff ≥ 1) and precompute.
     pub fn new(kind: KernelKind, sigma_t: f64, sigma_r: f64, cutoff: f64) -> crate::Result<Self> {
         if !(sigma_t.is_finite() && sigma_t > 0.0) {
-            return Err(crate::invalid!("position_bandwidth must be a positive finite number of metres, got {sigma_t}"));
+            return Err(crate::invalid!(
+                "position_bandwidth must be a positive finite number of metres, got {sigma_t}"
+            ));
         }
         if !(sigma_r.is_finite() && sigma_r > 0.0 && sigma_r <= PI) {
-            return Err(crate::invalid!("orientation_bandwidth must be an angle in (0, π] radians, got {sigma_r}"));
+            return Err(crate::invalid!(
+                "orientation_bandwidth must be an angle in (0, π] radians, got {sigma_r}"
+            ));
         }
         if !(cutoff.is_finite() && cutoff >= 1.0) {
-            return Err(crate::invalid!("cutoff must be a finite number of bandwidths >= 1, got {cutoff}"));
+            return Err(crate::invalid!(
+                "cutoff must be a finite number of bandwidths >= 1, got {cutoff}"
+            ));
         }
         let kappa = O::kappa_from_angle(sigma_r);
         let ln_normalizer = match kind {
-            KernelKind::Gaussian => -1.5 * (2.0 * PI * sigma_t * sigma_t).ln() + O::ln_vmf_mode(kappa) - 2f64.ln(),
+            KernelKind::Gaussian => {
+                -1.5 * (2.0 * PI * sigma_t * sigma_t).ln() + O::ln_vmf_mode(kappa) - 2f64.ln()
+            }
             KernelKind::Nuklei => {
                 let h = 2.0 * sigma_t;
                 -(PI * h * h * h / 3.0).ln() - O::ln_nuklei_orientation_integral(kappa)
@@ -160,6 +170,26 @@ impl<O: Orientation> Kernel<O> {
             }
             KernelKind::Nuklei => self.nuklei(d2, a),
         }
+    }
+
+    /// Gaussian only: the exponent `−d²/(2σ_t²) − κ(1−a)` of the near lobe, and whether it is
+    /// kept by truncation. Cheap and branch-free, so a tree query can test every candidate of a
+    /// leaf with it before computing any exponential.
+    #[inline(always)]
+    pub fn gaussian_exponent(&self, d2: f64, a: f64) -> f64 {
+        -d2 * self.inv_two_sigma2 - self.kappa * (1.0 - a)
+    }
+
+    /// Gaussian only: unnormalised value from a kept exponent `e` and `a = |μ·θ|`.
+    #[inline(always)]
+    pub fn gaussian_from_exponent(&self, e: f64, a: f64) -> f64 {
+        e.exp() * (1.0 + self.far_lobe(a))
+    }
+
+    /// Smallest exponent the truncated Gaussian kernel keeps, `−c²/2`.
+    #[inline(always)]
+    pub fn min_exponent(&self) -> f64 {
+        self.min_exponent
     }
 
     /// Ratio of the antipodal lobe to the near one, `e^{−2κa}`; skipped when below 1e-17.

@@ -136,7 +136,11 @@ impl Orientation for Quaternion {
     fn ln_nuklei_orientation_integral(kappa: f64) -> f64 {
         // ∫_{S³} f(|μ·θ|) dθ = 4π ∫₀^π f(|cos t|) sin²t dt = 8π ∫₀^{π/2} e^{−κ(1−cos t)} sin²t dt.
         // Composite Simpson on [0, t_max], beyond which the integrand is below e^{−700}.
-        let t_max = if kappa > 0.0 { (PI / 2.0).min((1400.0 / kappa).sqrt() * 1.2) } else { PI / 2.0 };
+        let t_max = if kappa > 0.0 {
+            (PI / 2.0).min((1400.0 / kappa).sqrt() * 1.2)
+        } else {
+            PI / 2.0
+        };
         let n = 20_000;
         let h = t_max / n as f64;
         let f = |t: f64| (-kappa * (1.0 - t.cos())).exp() * t.sin().powi(2);
@@ -252,7 +256,10 @@ mod tests {
             let mean = s / n as f64;
             let sd = (s2 / n as f64 - mean * mean).sqrt();
             let want = mean_resultant_s2(kappa);
-            assert!((mean - want).abs() < 5.0 * sd / (n as f64).sqrt(), "κ={kappa}: {mean} vs {want}");
+            assert!(
+                (mean - want).abs() < 5.0 * sd / (n as f64).sqrt(),
+                "κ={kappa}: {mean} vs {want}"
+            );
         }
     }
 

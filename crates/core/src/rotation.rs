@@ -23,7 +23,11 @@ pub fn dot4(a: &Quat, b: &Quat) -> f64 {
 
 #[inline]
 pub fn cross(a: &Vec3, b: &Vec3) -> Vec3 {
-    [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    [
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ]
 }
 
 #[inline]
@@ -75,9 +79,21 @@ pub fn rotate(q: &Quat, v: &Vec3) -> Vec3 {
 pub fn to_matrix(q: &Quat) -> [[f64; 3]; 3] {
     let [w, x, y, z] = *q;
     [
-        [1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y)],
-        [2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - w * x)],
-        [2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y)],
+        [
+            1.0 - 2.0 * (y * y + z * z),
+            2.0 * (x * y - w * z),
+            2.0 * (x * z + w * y),
+        ],
+        [
+            2.0 * (x * y + w * z),
+            1.0 - 2.0 * (x * x + z * z),
+            2.0 * (y * z - w * x),
+        ],
+        [
+            2.0 * (x * z - w * y),
+            2.0 * (y * z + w * x),
+            1.0 - 2.0 * (x * x + y * y),
+        ],
     ]
 }
 
@@ -133,17 +149,25 @@ pub struct Pose {
 }
 
 impl Pose {
-    pub const IDENTITY: Pose = Pose { t: [0.0; 3], q: [1.0, 0.0, 0.0, 0.0] };
+    pub const IDENTITY: Pose = Pose {
+        t: [0.0; 3],
+        q: [1.0, 0.0, 0.0, 0.0],
+    };
 
     /// From `[x, y, z, qw, qx, qy, qz]` (the project's array layout).
     #[inline]
     pub fn from_slice(s: &[f64]) -> Pose {
-        Pose { t: [s[0], s[1], s[2]], q: [s[3], s[4], s[5], s[6]] }
+        Pose {
+            t: [s[0], s[1], s[2]],
+            q: [s[3], s[4], s[5], s[6]],
+        }
     }
 
     #[inline]
     pub fn to_array(&self) -> [f64; 7] {
-        [self.t[0], self.t[1], self.t[2], self.q[0], self.q[1], self.q[2], self.q[3]]
+        [
+            self.t[0], self.t[1], self.t[2], self.q[0], self.q[1], self.q[2], self.q[3],
+        ]
     }
 
     /// `R(q) p + t`.
@@ -155,14 +179,20 @@ impl Pose {
     /// `self ∘ other`: apply `other` first, then `self`.
     #[inline]
     pub fn compose(&self, other: &Pose) -> Pose {
-        Pose { t: self.apply(&other.t), q: qmul(&self.q, &other.q) }
+        Pose {
+            t: self.apply(&other.t),
+            q: qmul(&self.q, &other.q),
+        }
     }
 
     /// The inverse motion: `p ↦ Rᵀ (p − t)`.
     #[inline]
     pub fn inverse(&self) -> Pose {
         let qi = qconj(&self.q);
-        Pose { t: scale3(&rotate(&qi, &self.t), -1.0), q: qi }
+        Pose {
+            t: scale3(&rotate(&qi, &self.t), -1.0),
+            q: qi,
+        }
     }
 }
 
@@ -170,7 +200,11 @@ impl Pose {
 /// `what` names the offending input in the error message.
 pub fn checked_unit_quat(q: &Quat, what: &dyn Fn() -> String) -> crate::Result<Quat> {
     if q.iter().any(|c| !c.is_finite()) {
-        return Err(crate::invalid!("{} has a non-finite quaternion {:?}", what(), q));
+        return Err(crate::invalid!(
+            "{} has a non-finite quaternion {:?}",
+            what(),
+            q
+        ));
     }
     let n = dot4(q, q).sqrt();
     if (n - 1.0).abs() > UNIT_TOLERANCE {
@@ -189,7 +223,11 @@ pub fn checked_unit_quat(q: &Quat, what: &dyn Fn() -> String) -> crate::Result<Q
 /// Check that `v` is a unit 3-vector within [`UNIT_TOLERANCE`] and return it renormalised.
 pub fn checked_unit_vec(v: &Vec3, what: &dyn Fn() -> String) -> crate::Result<Vec3> {
     if v.iter().any(|c| !c.is_finite()) {
-        return Err(crate::invalid!("{} has a non-finite direction {:?}", what(), v));
+        return Err(crate::invalid!(
+            "{} has a non-finite direction {:?}",
+            what(),
+            v
+        ));
     }
     let n = norm3(v);
     if (n - 1.0).abs() > UNIT_TOLERANCE {
@@ -228,15 +266,29 @@ mod tests {
     #[test]
     fn quarter_turn_about_z() {
         let q = from_axis_angle(&[0.0, 0.0, 1.0], std::f64::consts::FRAC_PI_2);
-        assert!(close(&rotate(&q, &[1.0, 0.0, 0.0]), &[0.0, 1.0, 0.0], 1e-12));
+        assert!(close(
+            &rotate(&q, &[1.0, 0.0, 0.0]),
+            &[0.0, 1.0, 0.0],
+            1e-12
+        ));
     }
 
     #[test]
     fn compose_then_inverse_is_identity() {
-        let a = Pose { t: [0.1, 0.2, -0.3], q: normalize4(&[0.9, 0.1, -0.3, 0.2]) };
-        let b = Pose { t: [-1.0, 0.5, 2.0], q: normalize4(&[0.2, 0.8, 0.1, -0.4]) };
+        let a = Pose {
+            t: [0.1, 0.2, -0.3],
+            q: normalize4(&[0.9, 0.1, -0.3, 0.2]),
+        };
+        let b = Pose {
+            t: [-1.0, 0.5, 2.0],
+            q: normalize4(&[0.2, 0.8, 0.1, -0.4]),
+        };
         let p = [0.3, -0.7, 1.1];
-        assert!(close(&a.compose(&b).apply(&p), &a.apply(&b.apply(&p)), 1e-12));
+        assert!(close(
+            &a.compose(&b).apply(&p),
+            &a.apply(&b.apply(&p)),
+            1e-12
+        ));
         let id = a.compose(&a.inverse());
         assert!(close(&id.t, &[0.0; 3], 1e-12));
         assert!(rotation_distance(&id.q, &[1.0, 0.0, 0.0, 0.0]) < 1e-7);
@@ -252,7 +304,10 @@ mod tests {
 
     #[test]
     fn rotation_between_maps_a_to_b() {
-        for (a, b) in [([1.0, 0.0, 0.0], [0.0, 0.0, 1.0]), ([0.0, 0.0, 1.0], [0.0, 0.0, -1.0])] {
+        for (a, b) in [
+            ([1.0, 0.0, 0.0], [0.0, 0.0, 1.0]),
+            ([0.0, 0.0, 1.0], [0.0, 0.0, -1.0]),
+        ] {
             let q = rotation_between(&a, &b);
             assert!(close(&rotate(&q, &a), &b, 1e-12));
         }

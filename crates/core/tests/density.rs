@@ -8,7 +8,12 @@ use graspdens_core::*;
 use std::f64::consts::PI;
 
 fn se3(rows: &[f64], kind: KernelKind, st: f64, sr: f64) -> SE3Density {
-    SE3Density::from_rows(rows, None, Kernel::new(kind, st, sr, kernel::DEFAULT_CUTOFF).unwrap()).unwrap()
+    SE3Density::from_rows(
+        rows,
+        None,
+        Kernel::new(kind, st, sr, kernel::DEFAULT_CUTOFF).unwrap(),
+    )
+    .unwrap()
 }
 
 /// Monte Carlo estimate of ∫ K over R³ × S^{D−1} with positions uniform in a cube of half-width
@@ -18,7 +23,11 @@ fn integral<O: Orientation>(d: &Density<O>, h: f64, area: f64, n: usize, seed: u
     let dim = 3 + O::DIM;
     let mut rows = Vec::with_capacity(n * dim);
     for _ in 0..n {
-        rows.extend([h * (2.0 * rng.uniform() - 1.0), h * (2.0 * rng.uniform() - 1.0), h * (2.0 * rng.uniform() - 1.0)]);
+        rows.extend([
+            h * (2.0 * rng.uniform() - 1.0),
+            h * (2.0 * rng.uniform() - 1.0),
+            h * (2.0 * rng.uniform() - 1.0),
+        ]);
         let mut o = vec![0.0; O::DIM];
         O::write(&O::sample_uniform(&mut rng), &mut o);
         rows.extend(o);
@@ -36,10 +45,21 @@ fn normalised_kernels_integrate_to_one() {
     for kind in [KernelKind::Gaussian, KernelKind::Nuklei] {
         let d = se3(&[0.0, 0.0, 0.0, q[0], q[1], q[2], q[3]], kind, 0.01, 1.2);
         let (est, se) = integral(&d, 0.05, 2.0 * PI * PI, 400_000, 1);
-        assert!((est - 1.0).abs() < 5.0 * se + 2e-3, "{kind:?} SE(3): {est} ± {se}");
-        let s = R3S2Density::from_rows(&[0.0, 0.0, 0.0, 0.0, 0.6, 0.8], None, Kernel::new(kind, 0.01, 0.6, 4.0).unwrap()).unwrap();
+        assert!(
+            (est - 1.0).abs() < 5.0 * se + 2e-3,
+            "{kind:?} SE(3): {est} ± {se}"
+        );
+        let s = R3S2Density::from_rows(
+            &[0.0, 0.0, 0.0, 0.0, 0.6, 0.8],
+            None,
+            Kernel::new(kind, 0.01, 0.6, 4.0).unwrap(),
+        )
+        .unwrap();
         let (est, se) = integral(&s, 0.05, 4.0 * PI, 400_000, 2);
-        assert!((est - 1.0).abs() < 5.0 * se + 2e-3, "{kind:?} R3xS2: {est} ± {se}");
+        assert!(
+            (est - 1.0).abs() < 5.0 * se + 2e-3,
+            "{kind:?} R3xS2: {est} ± {se}"
+        );
     }
 }
 
@@ -47,7 +67,11 @@ fn random_se3_rows(n: usize, half: f64, seed: u64) -> Vec<f64> {
     let mut rng = Rng::stream(seed, 0);
     let mut rows = Vec::new();
     for _ in 0..n {
-        rows.extend([half * (2.0 * rng.uniform() - 1.0), half * (2.0 * rng.uniform() - 1.0), half * (2.0 * rng.uniform() - 1.0)]);
+        rows.extend([
+            half * (2.0 * rng.uniform() - 1.0),
+            half * (2.0 * rng.uniform() - 1.0),
+            half * (2.0 * rng.uniform() - 1.0),
+        ]);
         rows.extend(Quaternion::sample_uniform(&mut rng));
     }
     rows
@@ -62,13 +86,19 @@ fn kdtree_agrees_with_linear_within_bound() {
     let tree = d.evaluate(&queries, EvalMethod::Tree, false).unwrap();
     let bound = d.kernel().truncation_bound();
     for (a, b) in lin.iter().zip(&tree) {
-        assert!(b <= &(a + 1e-15) && a - b <= bound, "linear {a} tree {b} bound {bound}");
+        assert!(
+            b <= &(a + 1e-15) && a - b <= bound,
+            "linear {a} tree {b} bound {bound}"
+        );
     }
     let nk = se3(&rows, KernelKind::Nuklei, 0.005, 0.3);
     let lin = nk.evaluate(&queries, EvalMethod::Linear, false).unwrap();
     let tree = nk.evaluate(&queries, EvalMethod::Tree, false).unwrap();
     for (a, b) in lin.iter().zip(&tree) {
-        assert!((a - b).abs() <= 1e-12 * a.abs().max(1e-300), "nuklei: {a} vs {b}");
+        assert!(
+            (a - b).abs() <= 1e-12 * a.abs().max(1e-300),
+            "nuklei: {a} vs {b}"
+        );
     }
 }
 
@@ -79,7 +109,16 @@ fn results_do_not_depend_on_thread_count() {
     let run = || {
         let s = d.sample(10_000, 42);
         let v = d.evaluate(&s, EvalMethod::Auto, true).unwrap();
-        let c = correlation::cross_correlation(&d, &d, &[Pose::IDENTITY], 500, 7, EvalMethod::Auto, false).unwrap();
+        let c = correlation::cross_correlation(
+            &d,
+            &d,
+            &[Pose::IDENTITY],
+            500,
+            7,
+            EvalMethod::Auto,
+            false,
+        )
+        .unwrap();
         (s, v, c)
     };
     parallel::set_num_threads(1).unwrap();
@@ -94,7 +133,12 @@ fn results_do_not_depend_on_thread_count() {
 fn sample_moments_match_the_kernel() {
     let q = rotation::normalize4(&[0.2, 0.9, -0.1, 0.3]);
     let (st, sr) = (0.02, 0.4);
-    let d = se3(&[0.1, -0.2, 0.3, q[0], q[1], q[2], q[3]], KernelKind::Gaussian, st, sr);
+    let d = se3(
+        &[0.1, -0.2, 0.3, q[0], q[1], q[2], q[3]],
+        KernelKind::Gaussian,
+        st,
+        sr,
+    );
     let n = 200_000;
     let s = d.sample(n, 5);
     let nf = n as f64;
@@ -106,12 +150,22 @@ fn sample_moments_match_the_kernel() {
     }
     // E|μ·q| for the vMF on S³ is A₄(κ) = I₂(κ)/I₁(κ) (the antipodal sign does not change |μ·q|).
     let kappa = d.kernel().kappa;
-    let series = |nu: i32, x: f64| (0..80).map(|k| (x / 2.0).powi(2 * k + nu) / (gamma(k + 1) * gamma(k + nu + 1))).sum::<f64>();
+    let series = |nu: i32, x: f64| {
+        (0..80)
+            .map(|k| (x / 2.0).powi(2 * k + nu) / (gamma(k + 1) * gamma(k + nu + 1)))
+            .sum::<f64>()
+    };
     let want = series(2, kappa) / series(1, kappa);
-    let dots: Vec<f64> = s.chunks_exact(7).map(|r| rotation::dot4(&q, &[r[3], r[4], r[5], r[6]]).abs()).collect();
+    let dots: Vec<f64> = s
+        .chunks_exact(7)
+        .map(|r| rotation::dot4(&q, &[r[3], r[4], r[5], r[6]]).abs())
+        .collect();
     let mean = dots.iter().sum::<f64>() / nf;
     let sd = (dots.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / nf).sqrt();
-    assert!((mean - want).abs() < 5.0 * sd / nf.sqrt(), "{mean} vs {want}");
+    assert!(
+        (mean - want).abs() < 5.0 * sd / nf.sqrt(),
+        "{mean} vs {want}"
+    );
 }
 
 fn gamma(n: i32) -> f64 {
@@ -123,18 +177,37 @@ fn resampling_preserves_the_weighted_mean() {
     let rows = random_se3_rows(1000, 0.1, 8);
     let mut rng = Rng::stream(1, 1);
     let w: Vec<f64> = (0..1000).map(|_| rng.uniform()).collect();
-    let d = SE3Density::from_rows(&rows, Some(&w), Kernel::new(KernelKind::Gaussian, 0.01, 0.3, 4.0).unwrap()).unwrap();
+    let d = SE3Density::from_rows(
+        &rows,
+        Some(&w),
+        Kernel::new(KernelKind::Gaussian, 0.01, 0.3, 4.0).unwrap(),
+    )
+    .unwrap();
     let r = d.resample(20_000, 3).unwrap();
-    let mean = |d: &SE3Density| -> f64 { d.positions().iter().zip(d.weights()).map(|(p, w)| w * p[0]).sum() };
+    let mean = |d: &SE3Density| -> f64 {
+        d.positions()
+            .iter()
+            .zip(d.weights())
+            .map(|(p, w)| w * p[0])
+            .sum()
+    };
     // Systematic resampling error on a mean is O(1/n): within 0.2 / n · range.
-    assert!((mean(&d) - mean(&r)).abs() < 1e-4, "{} vs {}", mean(&d), mean(&r));
+    assert!(
+        (mean(&d) - mean(&r)).abs() < 1e-4,
+        "{} vs {}",
+        mean(&d),
+        mean(&r)
+    );
 }
 
 #[test]
 fn transformed_density_is_the_pushforward() {
     let rows = random_se3_rows(200, 0.1, 10);
     let d = se3(&rows, KernelKind::Gaussian, 0.01, 0.3);
-    let x = Pose { t: [0.3, -0.1, 0.2], q: rotation::normalize4(&[0.7, 0.1, 0.5, -0.2]) };
+    let x = Pose {
+        t: [0.3, -0.1, 0.2],
+        q: rotation::normalize4(&[0.7, 0.1, 0.5, -0.2]),
+    };
     let moved = d.transformed(&x);
     let pts = d.sample(300, 1);
     let mut moved_pts = Vec::new();
@@ -143,7 +216,9 @@ fn transformed_density_is_the_pushforward() {
         moved_pts.extend(rotation::qmul(&x.q, &[r[3], r[4], r[5], r[6]]));
     }
     let a = d.evaluate(&pts, EvalMethod::Linear, false).unwrap();
-    let b = moved.evaluate(&moved_pts, EvalMethod::Linear, false).unwrap();
+    let b = moved
+        .evaluate(&moved_pts, EvalMethod::Linear, false)
+        .unwrap();
     for (u, v) in a.iter().zip(&b) {
         assert!((u - v).abs() < 1e-9 * u.abs().max(1e-12));
     }

@@ -5,9 +5,13 @@
 //! API (defaults, seeds, save/load) lives in `python/graspdens/`.
 
 use graspdens_core as core;
-use graspdens_core::{correlation, density::row_len, Density, EvalMethod, Kernel, KernelKind, Orientation, Pose};
+use graspdens_core::{
+    correlation, density::row_len, Density, EvalMethod, Kernel, KernelKind, Orientation, Pose,
+};
 use numpy::ndarray::Array2;
-use numpy::{IntoPyArray, PyArray1, PyArray2, PyReadonlyArray1, PyReadonlyArray2, PyUntypedArrayMethods};
+use numpy::{
+    IntoPyArray, PyArray1, PyArray2, PyReadonlyArray1, PyReadonlyArray2, PyUntypedArrayMethods,
+};
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 
@@ -19,30 +23,48 @@ fn value_error(e: core::InvalidInput) -> PyErr {
 fn rows_of<'a>(a: &'a PyReadonlyArray2<'_, f64>, cols: usize, what: &str) -> PyResult<&'a [f64]> {
     let shape = a.shape();
     if shape[1] != cols {
-        return Err(PyValueError::new_err(format!("{what} must have shape (n, {cols}), got ({}, {})", shape[0], shape[1])));
+        return Err(PyValueError::new_err(format!(
+            "{what} must have shape (n, {cols}), got ({}, {})",
+            shape[0], shape[1]
+        )));
     }
-    a.as_slice().map_err(|_| PyValueError::new_err(format!("{what} must be C-contiguous")))
+    a.as_slice()
+        .map_err(|_| PyValueError::new_err(format!("{what} must be C-contiguous")))
 }
 
 fn to_2d<'py>(py: Python<'py>, flat: Vec<f64>, cols: usize) -> Bound<'py, PyArray2<f64>> {
     let n = flat.len() / cols;
-    Array2::from_shape_vec((n, cols), flat).expect("row-major buffer of n*cols").into_pyarray(py)
+    Array2::from_shape_vec((n, cols), flat)
+        .expect("row-major buffer of n*cols")
+        .into_pyarray(py)
 }
 
 fn pose_of(a: &[f64], what: &str) -> PyResult<Pose> {
     if a.len() != 7 {
-        return Err(PyValueError::new_err(format!("{what} must have 7 numbers [x y z qw qx qy qz], got {}", a.len())));
+        return Err(PyValueError::new_err(format!(
+            "{what} must have 7 numbers [x y z qw qx qy qz], got {}",
+            a.len()
+        )));
     }
     if a[..3].iter().any(|c| !c.is_finite()) {
-        return Err(PyValueError::new_err(format!("{what} has a non-finite translation")));
+        return Err(PyValueError::new_err(format!(
+            "{what} has a non-finite translation"
+        )));
     }
-    let q = core::rotation::checked_unit_quat(&[a[3], a[4], a[5], a[6]], &|| what.to_string()).map_err(value_error)?;
-    Ok(Pose { t: [a[0], a[1], a[2]], q })
+    let q = core::rotation::checked_unit_quat(&[a[3], a[4], a[5], a[6]], &|| what.to_string())
+        .map_err(value_error)?;
+    Ok(Pose {
+        t: [a[0], a[1], a[2]],
+        q,
+    })
 }
 
 fn poses_of(a: &PyReadonlyArray2<'_, f64>, what: &str) -> PyResult<Vec<Pose>> {
     let rows = rows_of(a, 7, what)?;
-    rows.chunks_exact(7).enumerate().map(|(i, r)| pose_of(r, &format!("{what}[{i}]"))).collect()
+    rows.chunks_exact(7)
+        .enumerate()
+        .map(|(i, r)| pose_of(r, &format!("{what}[{i}]")))
+        .collect()
 }
 
 macro_rules! density_class {
@@ -212,7 +234,9 @@ fn num_threads() -> usize {
 #[pyfunction]
 fn bessel_i1e(x: f64) -> PyResult<f64> {
     if !(x.is_finite() && x >= 0.0) {
-        return Err(PyValueError::new_err(format!("bessel_i1e needs a finite x >= 0, got {x}")));
+        return Err(PyValueError::new_err(format!(
+            "bessel_i1e needs a finite x >= 0, got {x}"
+        )));
     }
     Ok(core::special::bessel_i1e(x))
 }
@@ -221,12 +245,16 @@ fn bessel_i1e(x: f64) -> PyResult<f64> {
 #[pyfunction]
 fn kappa_from_angle(space: &str, angle: f64) -> PyResult<f64> {
     if !(angle.is_finite() && angle > 0.0) {
-        return Err(PyValueError::new_err(format!("angle must be positive, got {angle}")));
+        return Err(PyValueError::new_err(format!(
+            "angle must be positive, got {angle}"
+        )));
     }
     match space {
         "quaternion" => Ok(core::Quaternion::kappa_from_angle(angle)),
         "direction" => Ok(core::Direction::kappa_from_angle(angle)),
-        other => Err(PyValueError::new_err(format!("space must be \"quaternion\" or \"direction\", got {other:?}"))),
+        other => Err(PyValueError::new_err(format!(
+            "space must be \"quaternion\" or \"direction\", got {other:?}"
+        ))),
     }
 }
 
@@ -239,7 +267,10 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(bessel_i1e, m)?)?;
     m.add_function(wrap_pyfunction!(kappa_from_angle, m)?)?;
     m.add("DEFAULT_CUTOFF", core::kernel::DEFAULT_CUTOFF)?;
-    m.add("AUTO_TREE_MIN_PARTICLES", core::density::AUTO_TREE_MIN_PARTICLES)?;
+    m.add(
+        "AUTO_TREE_MIN_PARTICLES",
+        core::density::AUTO_TREE_MIN_PARTICLES,
+    )?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }
