@@ -52,17 +52,20 @@ def lzf_decompress(data: bytes | bytearray | memoryview | np.ndarray, expected_s
     expected_size = int(expected_size)
     if expected_size < 0:
         raise ValueError(f"expected_size must be >= 0, got {expected_size}")
-    buf = np.frombuffer(bytes(data), dtype=np.uint8) if not isinstance(data, np.ndarray) else (
-        np.ascontiguousarray(data, dtype=np.uint8).ravel())
+    if isinstance(data, np.ndarray):
+        buf = np.ascontiguousarray(data, dtype=np.uint8).ravel()
+    else:
+        buf = np.frombuffer(data, dtype=np.uint8)
     n_in = buf.size
     if n_in == 0:
         if expected_size == 0:
             return b""
         raise ValueError(f"LZF: empty input but {expected_size} bytes expected")
 
-    # Pass 1: token length at every input position, then walk the chain of real starts.
     if n_in >= 2**31 - 300 or expected_size >= 2**31:
         raise ValueError("LZF: streams of 2 GiB or more are not supported")
+
+    # Pass 1: token length at every input position, then walk the chain of real starts.
     c = buf.astype(_IDX)
     is_lit_at = c < 32
     ref_len_code = c >> 5
@@ -88,11 +91,11 @@ def lzf_decompress(data: bytes | bytearray | memoryview | np.ndarray, expected_s
     out_len = np.where(lit, ctrl + 1, code + 2)
     ext_pos = starts[ext] + 1
     out_len[ext] += c[ext_pos]
-    out_start = np.cumsum(out_len, dtype=_IDX) - out_len
-    n_out = int(out_len.sum())
+    n_out = int(out_len.sum(dtype=np.int64))  # 64-bit: a corrupt stream may claim anything
     if n_out != expected_size:
         raise ValueError(
             f"LZF: stream decodes to {n_out} bytes but {expected_size} were expected")
+    out_start = np.cumsum(out_len, dtype=_IDX) - out_len
 
     # Pass 2: pointer of every output byte, and the literal bytes themselves.
     pointer = np.empty(n_out, dtype=_IDX)

@@ -24,24 +24,23 @@ import struct
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Optional
 
 import numpy as np
 
 from ._lzf import lzf_decompress
 
 __all__ = [
+    "SUSPICIOUS_DIAGONAL_M",
     "PointCloud",
     "UnitsWarning",
-    "SUSPICIOUS_DIAGONAL_M",
-    "read_point_cloud",
-    "read_ply",
-    "read_pcd",
-    "read_xyz",
-    "read_nuklei_txt",
     "read_mesh",
-    "write_ply",
+    "read_nuklei_txt",
+    "read_pcd",
+    "read_ply",
+    "read_point_cloud",
+    "read_xyz",
     "write_pcd",
+    "write_ply",
 ]
 
 #: Metres per unit for the ``units=`` argument.
@@ -70,8 +69,8 @@ class PointCloud:
     """
 
     points: np.ndarray
-    normals: Optional[np.ndarray] = None
-    colors: Optional[np.ndarray] = None
+    normals: np.ndarray | None = None
+    colors: np.ndarray | None = None
     dropped_nan: int = 0
     source_units: str = "m"
     units_assumed: bool = False
@@ -103,11 +102,10 @@ def _check_path(path) -> Path:
     return p
 
 
-def _unit_scale(units: Optional[str], default: Optional[str] = None) -> tuple[float, str, bool]:
-    """(metres per unit, unit name, assumed?) for a ``units=`` argument."""
+def _unit_scale(units: str | None) -> tuple[float, str, bool]:
+    """(metres per unit, unit name, assumed?) for a ``units=`` argument; None means metres."""
     if units is None:
-        name = default or "m"
-        return UNIT_SCALE[name], name, True
+        return 1.0, "m", True
     if not isinstance(units, str):
         raise TypeError(f"units must be a str ('m', 'cm' or 'mm') or None, got {type(units).__name__}")
     if units not in UNIT_SCALE:
@@ -115,7 +113,7 @@ def _unit_scale(units: Optional[str], default: Optional[str] = None) -> tuple[fl
     return UNIT_SCALE[units], units, False
 
 
-def _finish(path: Path, xyz: np.ndarray, normals, colors, units: Optional[str]) -> PointCloud:
+def _finish(path: Path, xyz: np.ndarray, normals, colors, units: str | None) -> PointCloud:
     """Drop invalid points, normalise normals, scale to metres, check the unit assumption."""
     xyz = np.asarray(xyz, dtype=np.float64).reshape(-1, 3)
     keep = np.isfinite(xyz).all(axis=1)
@@ -141,7 +139,7 @@ def _finish(path: Path, xyz: np.ndarray, normals, colors, units: Optional[str]) 
     return PointCloud(np.ascontiguousarray(xyz), normals, colors, dropped, name, assumed)
 
 
-def _colors_from_columns(cols: dict[str, np.ndarray], names: tuple[str, str, str]) -> Optional[np.ndarray]:
+def _colors_from_columns(cols: dict[str, np.ndarray], names: tuple[str, str, str]) -> np.ndarray | None:
     """RGB uint8 from three columns: integers as they are, floats in [0, 1] scaled by 255."""
     if not all(n in cols for n in names):
         return None
@@ -257,7 +255,7 @@ def _skip_binary_list_element(path: Path, el: _PlyElement, data: memoryview, pos
     return pos
 
 
-def read_ply(path, *, units: Optional[str] = None) -> PointCloud:
+def read_ply(path, *, units: str | None = None) -> PointCloud:
     """Read the ``vertex`` element of a PLY file (ascii, binary little or big endian).
 
     Properties used: ``x y z`` (required), ``nx ny nz`` or ``normal_x normal_y normal_z``,
@@ -423,7 +421,7 @@ def _parse_pcd_header(path: Path, raw: bytes) -> tuple[dict, int]:
     return {"fields": fields, "codes": codes, "counts": counts, "points": points, "data": data}, pos
 
 
-def read_pcd(path, *, units: Optional[str] = None) -> PointCloud:
+def read_pcd(path, *, units: str | None = None) -> PointCloud:
     """Read a PCD file (DATA ascii, binary or binary_compressed, PCD v0.5–0.7).
 
     Fields used: ``x y z`` (required), ``normal_x normal_y normal_z``, ``rgb``/``rgba``
@@ -568,7 +566,7 @@ def _read_table(p: Path) -> np.ndarray:
         raise ValueError(f"{p}: non-numeric value ({exc})") from None
 
 
-def read_xyz(path, *, units: Optional[str] = None, layout: Optional[str] = None) -> PointCloud:
+def read_xyz(path, *, units: str | None = None, layout: str | None = None) -> PointCloud:
     """Read a text cloud, one point per row: ``x y z`` [``nx ny nz`` | ``r g b``].
 
     ``layout`` is "xyz", "xyzn" or "xyzrgb"; by default it follows the extension
@@ -634,7 +632,7 @@ _READERS = {".ply": read_ply, ".pcd": read_pcd, ".xyz": read_xyz, ".xyzn": read_
             ".xyzrgb": read_xyz, ".txt": read_xyz, ".pts": read_xyz}
 
 
-def read_point_cloud(path, *, units: Optional[str] = None) -> PointCloud:
+def read_point_cloud(path, *, units: str | None = None) -> PointCloud:
     """Read a point cloud, the format chosen by extension (.ply .pcd .xyz .xyzn .xyzrgb .txt .pts).
 
     ``units`` as in the module docstring; points come back in metres.
@@ -662,7 +660,7 @@ def read_mesh(path, *, units: str = "m"):
     scale, _, _ = _unit_scale(units)
     try:
         mesh = trimesh.load(p, force="mesh", process=False)
-    except Exception as exc:  # trimesh raises many types for broken files
+    except Exception as exc:  # noqa: BLE001 - trimesh raises many types for broken files
         raise ValueError(f"{p}: cannot be read as a mesh: {type(exc).__name__}: {exc}") from None
     if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
         raise ValueError(f"{p}: contains no triangles (a point cloud? use read_point_cloud)")

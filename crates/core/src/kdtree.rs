@@ -169,3 +169,73 @@ mod tests {
         assert_eq!(count, 1000);
     }
 }
+
+impl KdTree {
+    /// The `k` nearest of `points` (the slice the tree was built on) to `p`, as
+    /// `(squared distance, original index)` sorted by distance, written into `out`.
+    pub fn k_nearest(&self, points: &[Vec3], p: &Vec3, k: usize, out: &mut Vec<(f64, u32)>) {
+        out.clear();
+        if k == 0 {
+            return;
+        }
+        // `out` is kept sorted; the worst kept distance bounds the search.
+        let mut stack: Vec<(f64, u32)> = Vec::with_capacity(64);
+        stack.push((0.0, 0));
+        while let Some((d2_box, id)) = stack.pop() {
+            if out.len() == k && d2_box > out[k - 1].0 {
+                continue;
+            }
+            let node = &self.nodes[id as usize];
+            if node.left == NO_CHILD {
+                for &i in &self.order[node.start as usize..node.end as usize] {
+                    let q = &points[i as usize];
+                    let d2 = (q[0] - p[0]).powi(2) + (q[1] - p[1]).powi(2) + (q[2] - p[2]).powi(2);
+                    if out.len() < k || d2 < out[out.len() - 1].0 {
+                        let at = out.partition_point(|e| e.0 <= d2);
+                        out.insert(at, (d2, i));
+                        out.truncate(k);
+                    }
+                }
+            } else {
+                let (l, r) = (node.left, node.right);
+                let dl = box_distance2(&self.nodes[l as usize], p);
+                let dr = box_distance2(&self.nodes[r as usize], p);
+                // Visit the nearer child first: push it last.
+                if dl < dr {
+                    stack.push((dr, r));
+                    stack.push((dl, l));
+                } else {
+                    stack.push((dl, l));
+                    stack.push((dr, r));
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod knn_tests {
+    use super::*;
+    use crate::rng::Rng;
+
+    #[test]
+    fn k_nearest_matches_brute_force() {
+        let mut rng = Rng::stream(9, 0);
+        let pts: Vec<Vec3> = (0..2000).map(|_| [rng.uniform(), rng.uniform(), rng.uniform()]).collect();
+        let tree = KdTree::build(&pts);
+        let mut out = Vec::new();
+        for _ in 0..30 {
+            let q = [rng.uniform(), rng.uniform(), rng.uniform()];
+            tree.k_nearest(&pts, &q, 10, &mut out);
+            let mut brute: Vec<(f64, u32)> = pts
+                .iter()
+                .enumerate()
+                .map(|(i, p)| ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2), i as u32))
+                .collect();
+            brute.sort_by(|a, b| a.0.total_cmp(&b.0));
+            let want: Vec<u32> = brute[..10].iter().map(|e| e.1).collect();
+            let got: Vec<u32> = out.iter().map(|e| e.1).collect();
+            assert_eq!(got, want);
+        }
+    }
+}

@@ -120,12 +120,12 @@ def _finger_xml(g: BarrettGeometry, k: int, margin: float, indent: str) -> str:
         f'quat="{_vec(_axis_angle_quat((0, -1, 0), g.proximal_offset))}">',
         f'{i3}<joint name="f{k}_prox" type="hinge" axis="{flex}" range="{_f(lo)} {_f(hi)}" limited="true"/>',
         f'{i3}<geom name="f{k}_prox" type="box" pos="{_f(hp)} 0 0" size="{_f(hp)} {_f(wp)} {_f(tp)}" '
-        f'rgba="0.25 0.25 0.28 1" {geom}/>',
+        f'rgba="0.45 0.45 0.5 1" {geom}/>',
         f'{i3}<body name="f{k}_dist" pos="{_f(g.proximal_length)} 0 0" '
         f'quat="{_vec(_axis_angle_quat((0, -1, 0), g.distal_offset))}">',
         f'{i4}<joint name="f{k}_dist" type="hinge" axis="{flex}" range="{_f(dlo)} {_f(dhi)}" limited="true"/>',
         f'{i4}<geom name="f{k}_dist" type="box" pos="{_f(hd)} 0 0" size="{_f(hd)} {_f(wd)} {_f(td)}" '
-        f'rgba="0.35 0.35 0.38 1" {geom}/>',
+        f'rgba="0.55 0.55 0.6 1" {geom}/>',
         f'{i3}</body>',
         f'{i2}</body>',
         f'{indent}</body>',
@@ -149,7 +149,7 @@ def hand_body_xml(geometry: BarrettGeometry = BARRETT, *, margin: float = 0.0,
         parts.append(f'{i2}<freejoint name="{name}_root"/>')
     parts.append(f'{i2}<site name="palm_face" pos="0 0 0" size="0.002"/>')
     parts.append(f'{i2}<geom name="palm" type="cylinder" pos="0 0 {_f(-g.palm_depth / 2)}" '
-                 f'size="{_f(g.palm_radius)} {_f(g.palm_depth / 2)}" rgba="0.55 0.55 0.6 1" {geom}/>')
+                 f'size="{_f(g.palm_radius)} {_f(g.palm_depth / 2)}" rgba="0.65 0.65 0.7 1" {geom}/>')
     for k in FINGERS:
         parts.append(_finger_xml(g, k, margin, i2))
     parts.append(f"{indent}</body>")

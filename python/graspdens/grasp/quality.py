@@ -8,21 +8,26 @@ the friction cone is linearised by ``m`` edges
 
     f_ij = n_i + μ_i (cos φ_j t_i1 + sin φ_j t_i2),   φ_j = 2π j / m,
 
-(unit normal component, GraspIt's convention) with ``t_i1, t_i2`` an orthonormal tangent
-basis. Each edge yields the 6-D wrench
+(unit normal component, GraspIt's convention) with the tangent basis
+``t_i1 = n_i × e_k / |n_i × e_k|`` (``e_k`` the world axis least aligned with ``n_i``, lowest
+index on ties) and ``t_i2 = n_i × t_i1``. The 8-edge pyramid approximates the circular cone from
+inside, so ε depends slightly on this orientation; fixing it makes ε reproducible. Each edge yields the 6-D wrench
 
     w_ij = [f_ij, (p_i − c) × f_ij / ρ]
 
 where ``c`` is the torque reference (the object's centre of mass) and ``ρ`` the object's
 maximum radius from ``c`` (so torques and forces have the same unit). The L1 grasp wrench
 space is the convex hull ``W = conv{w_ij}`` (the set of wrenches reachable with total normal
-force ≤ 1). ε is the signed distance from the origin to the nearest facet hyperplane of ``W``:
+force ≤ 1). ε is the signed distance from the origin to the boundary of ``W``:
 
-    ε = min_k (−b_k)   for the facets  a_k · w + b_k ≤ 0,  ‖a_k‖ = 1,
+* origin inside ``W`` (force closure): ε = min_k (−b_k) > 0 over the facets
+  ``a_k · w + b_k ≤ 0`` (‖a_k‖ = 1) — Ferrari & Canny's largest origin-centred ball in ``W``;
+* origin outside: ε = −dist(0, W) < 0, the distance of the origin to the hull (Wolfe's
+  minimum-norm-point algorithm, exact and far cheaper than building the 6-D hull);
+* a hull that is not full-dimensional has no interior (e.g. two antipodal contacts cannot
+  resist torque about their common axis): ε = −dist(0, W) ≤ 0, so 0 when the origin is in it.
 
-positive iff the origin is strictly inside ``W`` (force closure). When the origin is outside,
-at least one ``b_k > 0`` and ε < 0. A hull that is not full-dimensional (e.g. two antipodal
-contacts cannot resist torque about their common axis) has no interior: ε = 0.
+Both branches meet continuously at ε = 0, so ε ≤ 0 exactly when there is no force closure.
 """
 
 from __future__ import annotations
@@ -30,7 +35,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError
 
-__all__ = ["ferrari_canny", "contact_wrenches"]
+__all__ = ["ferrari_canny", "contact_wrenches", "min_norm_point"]
 
 
 def _as_points(name: str, a) -> np.ndarray:
@@ -116,13 +121,65 @@ def ferrari_canny(points, normals, *, friction, center, radius, edges: int = 8) 
     """
     w = contact_wrenches(points, normals, friction=friction, center=center,
                          radius=radius, edges=edges)
-    # Full-dimensional test first: qhull would fail (or joggle) on a flat point set, and a
-    # flat hull has no interior, so the origin cannot be strictly inside it.
-    if len(w) < 7 or np.linalg.matrix_rank(w - w.mean(axis=0), tol=1e-9) < 6:
-        return 0.0
+    # Most grasps in exploration are not force closure: the min-norm point decides that
+    # (and gives ε there) in well under a millisecond; only grasps with the origin inside
+    # need the 6-D hull.
+    scale = float(np.max(np.abs(w)))
+    d_out = float(np.linalg.norm(min_norm_point(w)))
+    if d_out > 1e-10 * scale:
+        return -d_out
+    if len(w) < 7 or np.linalg.matrix_rank(w - w.mean(axis=0), tol=1e-9 * scale) < 6:
+        return 0.0   # flat hull containing the origin: no interior
     try:
         hull = ConvexHull(w)
     except QhullError:
         return 0.0
     # qhull facets: normal · x + offset <= 0 inside, unit normals -> -offset = distance.
-    return float(np.min(-hull.equations[:, -1]))
+    return float(max(np.min(-hull.equations[:, -1]), 0.0))
+
+
+def min_norm_point(points, *, tol: float = 1e-12, max_iter: int = 1000) -> np.ndarray:
+    """Point of ``conv(points)`` nearest the origin (Wolfe 1976, exact active-set method).
+
+    ``points`` is ``(m, d)``; returns ``(d,)``. Each major cycle adds the point most opposed
+    to the current estimate ``x``; minor cycles project ``x`` onto the affine hull of the
+    active set and step back into the simplex when that projection leaves it.
+    """
+    P = np.asarray(points, dtype=np.float64)
+    sq = np.einsum("ij,ij->i", P, P)
+    scale = float(np.max(sq))
+    S = [int(np.argmin(sq))]
+    lam = np.array([1.0])
+    x = P[S[0]].copy()
+    for _ in range(max_iter):
+        dots = P @ x
+        j = int(np.argmin(dots))
+        # Optimality (Wolfe's test): no point lies beyond the plane through x normal to x.
+        if x @ x - dots[j] <= tol * scale or j in S:
+            return x
+        S.append(j)
+        lam = np.append(lam, 0.0)
+        while True:
+            Q = P[S]
+            k = len(S)
+            # Affine minimiser: min |Q^T a|^2 s.t. sum a = 1 (KKT system).
+            A = np.zeros((k + 1, k + 1))
+            A[:k, :k] = Q @ Q.T
+            A[:k, k] = A[k, :k] = 1.0
+            rhs = np.zeros(k + 1)
+            rhs[k] = 1.0
+            a = np.linalg.lstsq(A, rhs, rcond=None)[0][:k]
+            if np.all(a > tol):
+                lam = a
+                x = a @ Q
+                break
+            # Move from lam towards a until the first coefficient hits zero, drop it.
+            mask = a <= tol
+            theta = np.min(lam[mask] / (lam[mask] - a[mask]))
+            lam = lam + theta * (a - lam)
+            keep = lam > tol
+            S = [s for s, kp in zip(S, keep) if kp]
+            lam = lam[keep]
+            lam /= lam.sum()
+            x = lam @ P[S]
+    return x

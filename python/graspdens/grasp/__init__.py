@@ -1,0 +1,29 @@
+"""Simulated grasp trials (SPEC §6): Barrett hand in MuJoCo, four objects, Ferrari–Canny ε.
+
+    from graspdens import grasp
+    sim = grasp.GraspSimulator("mug")
+    r = sim.trial([0, -0.1, 0.05, 0.7071068, 0.7071068, 0, 0])   # hand -> object pose
+    r.success, r.epsilon, r.reason, r.contacts, r.joints
+    results = sim.trials(poses, workers=2)                       # process pool, input order
+
+This subpackage depends on mujoco, trimesh, scipy (and coacd for user meshes) only; it does not
+need the compiled core.
+"""
+
+import os as _os
+import sys as _sys
+
+# MuJoCo picks its OpenGL backend when first imported. On a headless Linux machine the default
+# (GLFW) cannot open a context, EGL can: choose it unless the user already chose.
+if ("mujoco" not in _sys.modules and "MUJOCO_GL" not in _os.environ
+        and _sys.platform.startswith("linux") and not _os.environ.get("DISPLAY")):
+    _os.environ["MUJOCO_GL"] = "egl"
+
+from .objects import BUILTIN_OBJECTS, GraspObject, assets_dir, load_object
+from .quality import contact_wrenches, ferrari_canny
+from .simulator import REASONS, Contacts, GraspSimulator, TrialResult
+
+__all__ = [
+    "ferrari_canny", "contact_wrenches", "GraspSimulator", "TrialResult", "Contacts", "REASONS",
+    "GraspObject", "load_object", "assets_dir", "BUILTIN_OBJECTS",
+]

@@ -1,0 +1,129 @@
+"""Parallel grasp trials: a local process pool (default) or a Ray cluster (optional extra).
+
+Trials are independent and deterministic, so results do not depend on the executor, the
+number of workers or the chunking: poses are cut into contiguous chunks, each worker holds
+its own simulator (rebuilt from the same inputs, never a pickled MuJoCo model), and results
+are put back in input order.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+import numpy as np
+
+__all__ = ["run_trials"]
+
+EXECUTORS = ("process", "ray")
+_WORKER_SIM = None
+
+
+def _chunks(n: int, workers: int, chunksize: int | None) -> list[tuple[int, int]]:
+    if chunksize is None:
+        # ~8 chunks per worker: enough for load balance and a smooth progress bar, few
+        # enough that per-task overhead (pickling results) stays negligible.
+        chunksize = max(1, min(512, -(-n // (8 * workers))))
+    return [(i, min(n, i + chunksize)) for i in range(0, n, chunksize)]
+
+
+def _init_worker(sim) -> None:
+    global _WORKER_SIM
+    _WORKER_SIM = sim
+
+
+def _run_chunk(start: int, poses: np.ndarray):
+    return start, [_WORKER_SIM._trial(p) for p in poses]
+
+
+def _progress(total: int, enabled: bool, desc: str):
+    from tqdm.auto import tqdm
+    return tqdm(total=total, disable=not enabled, desc=desc, unit="trial", smoothing=0.1)
+
+
+def run_trials(sim, poses: np.ndarray, *, workers: int | None = None, executor: str = "process",
+               progress: bool = True, chunksize: int | None = None) -> list:
+    """Run ``sim``'s trial on each row of validated ``poses`` (n, 7); results in input order."""
+    if executor not in EXECUTORS:
+        raise ValueError(f"executor must be one of {EXECUTORS}, got {executor!r}")
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, (int, np.integer))
+                                or workers < 1):
+        raise ValueError(f"workers must be a positive int or None, got {workers!r}")
+    if chunksize is not None and (not isinstance(chunksize, (int, np.integer)) or chunksize < 1):
+        raise ValueError(f"chunksize must be a positive int or None, got {chunksize!r}")
+    n = len(poses)
+    if n == 0:
+        return []
+    if executor == "ray":
+        return _run_ray(sim, poses, workers, progress, chunksize)
+    workers = int(workers or os.cpu_count() or 1)
+    workers = min(workers, n)
+    if workers == 1:
+        out = []
+        with _progress(n, progress, f"grasp trials ({sim.object.name})") as bar:
+            for p in poses:
+                out.append(sim._trial(p))
+                bar.update(1)
+        return out
+    results: list = [None] * n
+    # spawn: safe with threads in the parent (MuJoCo, BLAS, Rust pools), same on every OS.
+    ctx = mp.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker,
+                             initargs=(sim,)) as pool, \
+            _progress(n, progress, f"grasp trials ({sim.object.name}, {workers} workers)") as bar:
+        pending = {pool.submit(_run_chunk, a, poses[a:b]) for a, b in _chunks(n, workers, chunksize)}
+        while pending:
+            done, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for fut in done:
+                start, res = fut.result()
+                results[start:start + len(res)] = res
+                bar.update(len(res))
+    return results
+
+
+def _run_ray(sim, poses, workers, progress, chunksize) -> list:
+    try:
+        import ray
+    except ImportError as exc:
+        raise ImportError("executor='ray' needs Ray: pip install 'graspdens[ray]'") from exc
+    if not ray.is_initialized():
+        ray.init(ignore_reinit_error=True, include_dashboard=False, log_to_driver=False)
+    if workers is None:
+        workers = max(1, int(ray.cluster_resources().get("CPU", 1)))
+    n = len(poses)
+    workers = min(int(workers), n)
+
+    @ray.remote(num_cpus=1)
+    class _TrialActor:
+        def __init__(self, s):
+            self.sim = s          # unpickling rebuilds the MuJoCo model on the actor
+
+        def run(self, start, chunk):
+            return start, [self.sim._trial(p) for p in chunk]
+
+    sim_ref = ray.put(sim)
+    actors = [_TrialActor.remote(sim_ref) for _ in range(workers)]
+    chunks = _chunks(n, workers, chunksize)
+    results: list = [None] * n
+    queue = list(reversed(chunks))
+    inflight = {}
+    with _progress(n, progress, f"grasp trials ({sim.object.name}, ray x{workers})") as bar:
+        for actor in actors:          # two chunks in flight per actor hides the round trip
+            for _ in range(2):
+                if queue:
+                    a, b = queue.pop()
+                    inflight[actor.run.remote(a, poses[a:b])] = actor
+        while inflight:
+            done, _ = ray.wait(list(inflight), num_returns=1)
+            ref = done[0]
+            actor = inflight.pop(ref)
+            start, res = ray.get(ref)
+            results[start:start + len(res)] = res
+            bar.update(len(res))
+            if queue:
+                a, b = queue.pop()
+                inflight[actor.run.remote(a, poses[a:b])] = actor
+    for actor in actors:
+        ray.kill(actor)
+    return results

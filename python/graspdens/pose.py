@@ -1,0 +1,123 @@
+"""6-DoF pose estimation and recognition with visual models (thesis Chapter 3, SPEC §4).
+
+:func:`estimate_pose` finds the largest mode of the model/scene cross-correlation by annealed
+MCMC with parallel chains in the Rust core. Two presets:
+
+* ``method="reference"`` — Nuklei's algorithm and defaults (8 chains, n = min(|model|, 1000)
+  particles per score, 10·n steps, 75 % single-point independent proposals, T from 0.5 to 0.05
+  over the first 20 % of the chain);
+* ``method="fast"`` (default) — point-pair independent proposals, delayed acceptance on a
+  48-particle screen, 300 particles per score, 2 000 steps per chain and a greedy refinement.
+
+Every preset value can be overridden by keyword (``steps=``, ``model_points=``, …). Results are
+identical for a seed whatever the number of threads.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from . import _core
+from .density import R3S2Density, _seed, as_rows
+
+__all__ = ["PoseEstimate", "Recognition", "estimate_pose", "pose_scores", "recognize"]
+
+_OVERRIDES = {"steps", "model_points", "screen_points", "independent_fraction", "temperature", "anneal_fraction",
+              "local_position", "local_orientation", "proposals", "refine_steps"}
+
+
+@dataclass(frozen=True)
+class PoseEstimate:
+    """Result of :func:`estimate_pose`.
+
+    ``pose``: ``(7,)`` model frame → scene frame ``[x y z qw qx qy qz]``; ``score``: mean scene
+    density (unnormalised) at the moved model particles; ``chains``: every chain's best pose
+    ``(c, 7)`` and ``chain_scores`` ``(c,)``, best first; ``seconds``: wall time.
+    """
+
+    pose: NDArray[np.float64]
+    score: float
+    chains: NDArray[np.float64]
+    chain_scores: NDArray[np.float64]
+    seconds: float
+    method: str
+    settings: dict = field(default_factory=dict)
+
+    @property
+    def matrix(self) -> NDArray[np.float64]:
+        from .conventions import matrix_from_pose
+
+        return matrix_from_pose(self.pose)
+
+
+def _check_models(model: object, scene: object) -> None:
+    for name, d in (("model", model), ("scene", scene)):
+        if not isinstance(d, R3S2Density):
+            raise TypeError(f"{name} must be an R3S2Density (a visual model), got {type(d).__name__}")
+
+
+def estimate_pose(model: R3S2Density, scene: R3S2Density, *, chains: int = 8, seed: int | None = None,
+                  method: str = "fast", refine: bool = True, **overrides) -> PoseEstimate:
+    """Pose of ``model`` in ``scene`` (both R³×S² visual models, metres) by annealed MCMC."""
+    _check_models(model, scene)
+    unknown = set(overrides) - _OVERRIDES
+    if unknown:
+        raise TypeError(f"estimate_pose got unknown settings {sorted(unknown)}; known: {sorted(_OVERRIDES)}")
+    if isinstance(chains, bool) or not isinstance(chains, (int, np.integer)) or chains < 1:
+        raise ValueError(f"chains must be an int >= 1, got {chains!r}")
+    if method not in ("fast", "reference"):
+        raise ValueError(f"method must be 'fast' or 'reference', got {method!r}")
+    kw = dict(overrides)
+    if not refine:
+        kw["refine_steps"] = 0
+    t0 = time.perf_counter()
+    poses, scores = _core.estimate_pose(model._impl, scene._impl, preset=method, seed=_seed(seed),
+                                        chains=int(chains), **kw)
+    return PoseEstimate(pose=poses[0], score=float(scores[0]), chains=poses, chain_scores=scores,
+                        seconds=time.perf_counter() - t0, method=method, settings=kw)
+
+
+def pose_scores(model: R3S2Density, scene: R3S2Density, poses) -> NDArray[np.float64]:
+    """Score of each pose ``(m, 7)``: the mean scene density at the moved model particles."""
+    _check_models(model, scene)
+    return _core.pose_scores(model._impl, scene._impl, as_rows(poses, 7, "poses"))
+
+
+@dataclass(frozen=True)
+class Recognition:
+    """Result of :func:`recognize`: ``best`` is a model name or ``None`` ("none of them");
+    ``ranking`` lists ``(name, normalised score, PoseEstimate)`` best first."""
+
+    best: str | None
+    ranking: list
+
+
+def recognize(models: dict[str, R3S2Density], scene: R3S2Density, *, threshold: float = 0.3,
+              seed: int | None = None, **kw) -> Recognition:
+    """Rank ``models`` by their normalised pose likelihood in ``scene``; ``best`` is ``None`` when
+    no model reaches ``threshold``.
+
+    The normalised score divides a model's pose score by the score the model gets against itself
+    at the identity (what a complete, noise-free view of it would give), so models of different
+    sizes and densities compare on one scale: about 1 when all of a model is seen, the visible
+    fraction under occlusion, near 0 when the model is absent.
+    """
+    if not models:
+        raise ValueError("recognize needs at least one model")
+    s = _seed(seed)
+    ranking = []
+    for i, (name, model) in enumerate(models.items()):
+        est = estimate_pose(model, scene, seed=(s + i) % 2**64, **kw)
+        own = model.with_bandwidths(position_bandwidth=scene.position_bandwidth,
+                                    orientation_bandwidth=scene.orientation_bandwidth)
+        self_score = float(pose_scores(model, own, np.array([[0, 0, 0, 1, 0, 0, 0.0]]))[0])
+        # Scene densities have weights summing to one over *all* scene particles: rescale so a
+        # scene made of exactly the model's particles would score 1.
+        norm = est.score / self_score * len(scene) / len(model)
+        ranking.append((name, float(norm), est))
+    ranking.sort(key=lambda r: -r[1])
+    best = ranking[0][0] if ranking[0][1] >= threshold else None
+    return Recognition(best=best, ranking=ranking)

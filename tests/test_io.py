@@ -1,0 +1,447 @@
+"""Point-cloud and mesh I/O: readers against a second library, writers round trip, real files.
+
+plyfile (a second PLY implementation) writes and reads the PLY cases; PCD cases are built
+byte by byte here, with a small greedy LZF compressor written for the test, and checked
+against the real PCL/Kinect files of shared/data when that folder is present.
+"""
+
+from __future__ import annotations
+
+import struct
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+from graspdens import io as gio
+from graspdens._lzf import lzf_decompress
+
+DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
+needs_data = pytest.mark.skipif(not DATA.exists(), reason=f"shared data folder {DATA} is absent")
+
+
+# ----------------------------------------------------------------------------- fixtures
+
+@pytest.fixture
+def cloud():
+    rng = np.random.default_rng(7)
+    n = 200
+    pts = rng.uniform(-0.5, 0.5, (n, 3)).astype(np.float32).astype(np.float64)
+    nrm = rng.normal(size=(n, 3))
+    nrm = (nrm / np.linalg.norm(nrm, axis=1, keepdims=True)).astype(np.float32).astype(np.float64)
+    col = rng.integers(0, 256, (n, 3), dtype=np.uint8)
+    return pts, nrm, col
+
+
+# ----------------------------------------------------------------------------- LZF
+
+def lzf_compress(data: bytes) -> bytes:
+    """Greedy LZF compressor (test reference): literals, back references, long lengths."""
+    out, lit, table = bytearray(), bytearray(), {}
+    i, n = 0, len(data)
+
+    def flush():
+        for k in range(0, len(lit), 32):
+            chunk = lit[k:k + 32]
+            out.append(len(chunk) - 1)
+            out.extend(chunk)
+        lit.clear()
+
+    while i < n:
+        key = data[i:i + 3] if i + 3 <= n else None
+        ref = table.get(key) if key else None
+        if key:
+            table[key] = i
+        if ref is not None and i - ref <= 8192:
+            length, limit = 0, min(264, n - i)
+            while length < limit and data[ref + length] == data[i + length]:  # may overlap
+                length += 1
+            if length >= 3:
+                flush()
+                off, code = i - ref - 1, length - 2
+                if code < 7:
+                    out.append((code << 5) | (off >> 8))
+                else:
+                    out += bytes([(7 << 5) | (off >> 8), code - 7])
+                out.append(off & 255)
+                i += length
+                continue
+        lit.append(data[i])
+        i += 1
+    flush()
+    return bytes(out)
+
+
+def lzf_decompress_reference(inp: bytes, size: int) -> bytes:
+    """Byte-by-byte decoder following liblzf's definition, to check the vectorised one."""
+    out, i = bytearray(), 0
+    while i < len(inp):
+        c = inp[i]
+        i += 1
+        if c < 32:
+            out += inp[i:i + c + 1]
+            i += c + 1
+        else:
+            length = c >> 5
+            if length == 7:
+                length += inp[i]
+                i += 1
+            ref = len(out) - ((c & 31) << 8) - 1 - inp[i]
+            i += 1
+            for k in range(length + 2):
+                out.append(out[ref + k])
+    assert len(out) == size
+    return bytes(out)
+
+
+def _lzf_payloads():
+    rng = np.random.default_rng(3)
+    nan_rows = np.full((500, 3), np.nan, np.float32)
+    nan_rows[::7] = rng.normal(size=(len(nan_rows[::7]), 3))
+    return {
+        "random": rng.integers(0, 256, 3000, dtype=np.uint8).tobytes(),
+        "zeros": bytes(5000),                         # overlapping offset-1 runs, length 264
+        "period3": b"abc" * 1000,                     # overlapping offset-3 runs
+        "mixed": (b"hello world " * 40 + rng.integers(0, 4, 2000, dtype=np.uint8).tobytes()) * 3,
+        "nan-floats": nan_rows.tobytes(),
+        "one-byte": b"x",
+    }
+
+
+@pytest.mark.parametrize("name", list(_lzf_payloads()))
+def test_lzf_round_trip(name):
+    data = _lzf_payloads()[name]
+    comp = lzf_compress(data)
+    assert lzf_decompress(comp, len(data)) == data
+    assert lzf_decompress_reference(comp, len(data)) == data
+
+
+def test_lzf_rejects_corrupt_streams():
+    data = b"abcabcabcabc" * 20 + bytes(600)
+    comp = lzf_compress(data)
+    with pytest.raises(ValueError, match="truncated"):
+        lzf_decompress(comp[:-1], len(data))
+    with pytest.raises(ValueError, match="expected"):
+        lzf_decompress(comp, len(data) + 1)
+    with pytest.raises(ValueError, match="before the start"):
+        lzf_decompress(bytes([0, ord("a"), (1 << 5) | 0, 5]), 4)   # offset 6 after 1 byte
+    with pytest.raises(ValueError, match="empty"):
+        lzf_decompress(b"", 3)
+    assert lzf_decompress(b"", 0) == b""
+
+
+# ----------------------------------------------------------------------------- PLY
+
+@pytest.mark.parametrize("fmt", ["ascii", "binary_little_endian", "binary_big_endian"])
+def test_read_ply_written_by_plyfile(tmp_path, cloud, fmt):
+    plyfile = pytest.importorskip("plyfile", reason="plyfile (test extra): a second PLY library")
+    pts, nrm, col = cloud
+    vert = np.empty(len(pts), dtype=[("x", "f8"), ("y", "f8"), ("z", "f8"), ("nx", "f4"), ("ny", "f4"),
+                                     ("nz", "f4"), ("red", "u1"), ("green", "u1"), ("blue", "u1"),
+                                     ("quality", "i2")])
+    for i, c in enumerate("xyz"):
+        vert[c], vert["n" + c] = pts[:, i], nrm[:, i]
+    vert["red"], vert["green"], vert["blue"] = col.T
+    vert["quality"] = np.arange(len(pts))
+    faces = np.empty(3, dtype=[("vertex_indices", "i4", (3,))])
+    faces["vertex_indices"] = [[0, 1, 2], [2, 3, 4], [4, 5, 6]]
+    # A list element *before* the vertices: the reader must skip it.
+    els = [plyfile.PlyElement.describe(faces, "face"), plyfile.PlyElement.describe(vert, "vertex")]
+    path = tmp_path / "a.ply"
+    plyfile.PlyData(els, text=(fmt == "ascii"), byte_order="<" if "little" in fmt else ">").write(str(path))
+    pc = gio.read_ply(path, units="m")
+    np.testing.assert_allclose(pc.points, pts, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(pc.normals, nrm, atol=1e-6)
+    np.testing.assert_array_equal(pc.colors, col)
+    assert pc.dropped_nan == 0 and pc.source_units == "m" and not pc.units_assumed
+
+
+@pytest.mark.parametrize("fmt", ["ascii", "binary_little_endian", "binary_big_endian"])
+def test_write_ply_read_by_plyfile_and_back(tmp_path, cloud, fmt):
+    plyfile = pytest.importorskip("plyfile", reason="plyfile (test extra): a second PLY library")
+    pts, nrm, col = cloud
+    path = tmp_path / "b.ply"
+    gio.write_ply(path, pts, nrm, col, format=fmt)
+    ply = plyfile.PlyData.read(str(path))
+    v = ply["vertex"]
+    np.testing.assert_allclose(np.column_stack([v["x"], v["y"], v["z"]]), pts, atol=1e-7)
+    np.testing.assert_array_equal(np.column_stack([v["red"], v["green"], v["blue"]]), col)
+    back = gio.read_point_cloud(path)
+    np.testing.assert_allclose(back.points, pts, atol=1e-7)
+    np.testing.assert_allclose(back.normals, nrm, atol=1e-6)
+    np.testing.assert_array_equal(back.colors, col)
+
+
+def test_ply_units_and_nan(tmp_path, cloud):
+    pts, _, _ = cloud
+    pts = pts.copy()
+    pts[[3, 10, 11], 1] = np.nan
+    path = tmp_path / "mm.ply"
+    gio.write_ply(path, pts, units="mm")
+    pc = gio.read_ply(path, units="mm")
+    assert pc.dropped_nan == 3 and len(pc) == len(pts) - 3
+    np.testing.assert_allclose(pc.points, np.delete(pts, [3, 10, 11], axis=0), atol=1e-6)
+    # Read without units, the millimetre values look like a 1000 × larger cloud: warned.
+    with pytest.warns(gio.UnitsWarning, match="units='mm'"):
+        assumed = gio.read_ply(path)
+    assert assumed.units_assumed and assumed.source_units == "m"
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        gio.read_ply(path, units="m")  # explicit: no warning
+
+
+@pytest.mark.parametrize("content, problem", [
+    (b"plx\nformat ascii 1.0\nend_header\n", "not a PLY"),
+    (b"ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\n", "end_header"),
+    (b"ply\nformat utf8 1.0\nend_header\n", "format"),
+    (b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nend_header\n1 2\n",
+     "lacks coordinate"),
+    ((b"ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\n"
+     b"end_header\n1 2 3\n4 5 6\n"), "truncated"),
+    ((b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nproperty float z\n"
+     b"end_header\n1 2 abc\n"), "non-numeric"),
+    (b"ply\nformat binary_little_endian 1.0\nelement vertex 4\nproperty float x\nproperty float y\n"
+     b"property float z\nend_header\n" + bytes(20), "truncated"),
+    (b"ply\nformat ascii 1.0\nelement face 1\nproperty list uchar int vertex_indices\nend_header\n",
+     "no 'vertex'"),
+    (b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float128 x\nend_header\n", "property"),
+])
+def test_malformed_ply(tmp_path, content, problem):
+    path = tmp_path / "bad.ply"
+    path.write_bytes(content)
+    with pytest.raises(ValueError, match=problem):
+        gio.read_ply(path)
+
+
+# ----------------------------------------------------------------------------- PCD
+
+def _pcd_header(fields, sizes, types, counts, width, height, data):
+    return (f"# .PCD v0.7\nVERSION 0.7\nFIELDS {' '.join(fields)}\nSIZE {' '.join(map(str, sizes))}\n"
+            f"TYPE {' '.join(types)}\nCOUNT {' '.join(map(str, counts))}\nWIDTH {width}\n"
+            f"HEIGHT {height}\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS {width * height}\nDATA {data}\n").encode()
+
+
+def test_read_pcd_binary_compressed_synthetic(tmp_path, cloud):
+    """Organised 10 × 20 cloud with NaN pixels, padding, a 3-count field, rgba, column-major."""
+    pts, nrm, col = cloud
+    pts = pts.copy()
+    pts[::9] = np.nan
+    n = len(pts)
+    rgba = (np.uint32(255) << 24) | (col[:, 0].astype(np.uint32) << 16) | \
+        (col[:, 1].astype(np.uint32) << 8) | col[:, 2].astype(np.uint32)
+    columns = [pts[:, 0].astype("<f4"), pts[:, 1].astype("<f4"), pts[:, 2].astype("<f4"),
+               np.zeros(n, "<u1"), rgba.astype("<u4"), np.arange(3 * n, dtype="<f4"),
+               nrm[:, 0].astype("<f4"), nrm[:, 1].astype("<f4"), nrm[:, 2].astype("<f4")]
+    raw = b"".join(c.tobytes() for c in columns)
+    comp = lzf_compress(raw)
+    header = _pcd_header(["x", "y", "z", "_", "rgba", "hist", "normal_x", "normal_y", "normal_z"],
+                         [4, 4, 4, 1, 4, 4, 4, 4, 4], ["F", "F", "F", "U", "U", "F", "F", "F", "F"],
+                         [1, 1, 1, 1, 1, 3, 1, 1, 1], 20, 10, "binary_compressed")
+    path = tmp_path / "c.pcd"
+    path.write_bytes(header + struct.pack("<II", len(comp), len(raw)) + comp)
+    pc = gio.read_pcd(path, units="m")
+    keep = np.isfinite(pts).all(axis=1)
+    assert pc.dropped_nan == n - keep.sum()
+    np.testing.assert_allclose(pc.points, pts[keep], atol=1e-7)
+    np.testing.assert_allclose(pc.normals, nrm[keep], atol=1e-6)
+    np.testing.assert_array_equal(pc.colors, col[keep])
+
+
+@pytest.mark.parametrize("data", ["ascii", "binary"])
+def test_write_pcd_round_trip(tmp_path, cloud, data):
+    pts, nrm, col = cloud
+    path = tmp_path / f"{data}.pcd"
+    gio.write_pcd(path, pts, nrm, col, data=data)
+    pc = gio.read_point_cloud(path)
+    np.testing.assert_allclose(pc.points, pts, atol=1e-7)
+    np.testing.assert_allclose(pc.normals, nrm, atol=1e-6)
+    np.testing.assert_array_equal(pc.colors, col)  # packed rgb survives ascii exactly
+
+
+def test_pcd_read_by_open3d(tmp_path, cloud):
+    """A third implementation, when installed: Open3D reads what we write and vice versa."""
+    o3d = pytest.importorskip("open3d")
+    pts, nrm, col = cloud
+    path = tmp_path / "o.pcd"
+    gio.write_pcd(path, pts, nrm, col, data="binary")
+    np.testing.assert_allclose(np.asarray(o3d.io.read_point_cloud(str(path)).points), pts, atol=1e-7)
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
+    pc.colors = o3d.utility.Vector3dVector(col / 255.0)
+    out = tmp_path / "oc.pcd"
+    o3d.io.write_point_cloud(str(out), pc, compressed=True)   # binary_compressed
+    assert b"binary_compressed" in out.read_bytes()[:400]
+    back = gio.read_pcd(out, units="m")
+    np.testing.assert_allclose(back.points, pts, atol=1e-7)
+    np.testing.assert_array_equal(back.colors, col)
+
+
+@pytest.mark.parametrize("content, problem", [
+    (b"VERSION 0.7\nSIZE 4\nTYPE F\nWIDTH 1\nHEIGHT 1\nDATA ascii\n1\n", "FIELDS"),
+    (b"VERSION 0.7\nFIELDS x y z\nSIZE 4 4\nTYPE F F F\nWIDTH 1\nHEIGHT 1\nDATA ascii\n1 2 3\n",
+     "different lengths"),
+    (b"FIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nWIDTH 2\nHEIGHT 1\nPOINTS 3\nDATA ascii\n", "POINTS=3"),
+    (b"FIELDS x y z\nSIZE 4 4 4\nTYPE F F Q\nWIDTH 1\nHEIGHT 1\nDATA ascii\n1 2 3\n", "unsupported TYPE"),
+    (b"FIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nWIDTH 2\nHEIGHT 1\nDATA ascii\n1 2 3\n", "expected 2 points"),
+    (b"FIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nWIDTH 2\nHEIGHT 1\nDATA binary\n" + bytes(12), "truncated"),
+    (b"FIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nWIDTH 2\nHEIGHT 1\nDATA binary_compressed\n"
+     + struct.pack("<II", 5, 24) + b"\x01ab", "truncated"),
+    (b"FIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nWIDTH 2\nHEIGHT 1\nDATA binary_compressed\n"
+     + struct.pack("<II", 3, 20) + b"\x01ab", "uncompressed size"),
+    (b"FIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nWIDTH 1\nHEIGHT 1\nDATA binary_compressed\n"
+     + struct.pack("<II", 3, 12) + b"\x01ab", "corrupt"),
+    (b"FIELDS x y\nSIZE 4 4\nTYPE F F\nWIDTH 1\nHEIGHT 1\nDATA ascii\n1 2\n", "lacks field"),
+    (b"FIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nWIDTH 1\nHEIGHT 1\nDATA lzma\n", "DATA type"),
+    (b"FIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nWIDTH 1\nHEIGHT 1\n", "no DATA"),
+])
+def test_malformed_pcd(tmp_path, content, problem):
+    path = tmp_path / "bad.pcd"
+    path.write_bytes(content)
+    with pytest.raises(ValueError, match=problem):
+        gio.read_pcd(path)
+
+
+# ----------------------------------------------------------------------------- XYZ, Nuklei, dispatch
+
+def test_xyz_layouts(tmp_path, cloud):
+    pts, nrm, col = cloud
+    p3, p6, prgb = tmp_path / "a.xyz", tmp_path / "b.txt", tmp_path / "c.xyzrgb"
+    np.savetxt(p3, pts, header="comment line")
+    np.savetxt(p6, np.hstack([pts, nrm]), delimiter=",")
+    np.savetxt(prgb, np.hstack([pts, col / 255.0]), fmt="%.9g")
+    np.testing.assert_allclose(gio.read_point_cloud(p3, units="m").points, pts)
+    b = gio.read_point_cloud(p6, units="m")
+    np.testing.assert_allclose(b.normals, nrm, atol=1e-9)
+    np.testing.assert_array_equal(gio.read_point_cloud(prgb, units="m").colors, col)
+    np.testing.assert_allclose(gio.read_xyz(p3, units="cm").points, pts / 100)
+
+
+def test_xyz_errors(tmp_path):
+    ragged = tmp_path / "r.xyz"
+    ragged.write_text("1 2 3\n4 5\n")
+    with pytest.raises(ValueError, match="line 2 has 2 columns"):
+        gio.read_xyz(ragged)
+    seven = tmp_path / "s.txt"
+    seven.write_text("1 2 3 1 0 0 0\n")
+    with pytest.raises(ValueError, match="read_nuklei_txt"):
+        gio.read_point_cloud(seven)
+    empty = tmp_path / "e.xyz"
+    empty.write_text("# nothing\n\n")
+    with pytest.raises(ValueError, match="no data rows"):
+        gio.read_xyz(empty)
+    with pytest.raises(ValueError, match="layout 'xyzn' needs 6"):
+        gio.read_xyz(seven, layout="xyzn")
+
+
+def test_nuklei_txt_variants(tmp_path):
+    rng = np.random.default_rng(1)
+    q = rng.normal(size=(5, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    t = rng.uniform(-500, 500, (5, 3))
+    p = tmp_path / "se3.txt"
+    np.savetxt(p, np.hstack([t, q]))
+    se3 = gio.read_nuklei_txt(p)
+    np.testing.assert_allclose(se3[:, :3], t / 1000)
+    np.testing.assert_allclose(se3[:, 3:], q)
+    d = tmp_path / "r3s2.txt"
+    np.savetxt(d, np.hstack([t, q[:, :3] / np.linalg.norm(q[:, :3], axis=1, keepdims=True)]))
+    assert gio.read_nuklei_txt(d).shape == (5, 6)
+    r3 = tmp_path / "r3.txt"
+    np.savetxt(r3, t)
+    np.testing.assert_allclose(gio.read_nuklei_txt(r3, units="m"), t)
+    bad = tmp_path / "bad.txt"
+    np.savetxt(bad, np.hstack([t, 2 * q]))
+    with pytest.raises(ValueError, match="quaternion has norm 2"):
+        gio.read_nuklei_txt(bad)
+    four = tmp_path / "four.txt"
+    np.savetxt(four, rng.normal(size=(3, 4)))
+    with pytest.raises(ValueError, match="4 columns"):
+        gio.read_nuklei_txt(four)
+
+
+def test_argument_and_path_errors(tmp_path):
+    with pytest.raises(FileNotFoundError, match="no such file"):
+        gio.read_point_cloud(tmp_path / "missing.ply")
+    with pytest.raises(TypeError, match="path"):
+        gio.read_point_cloud(42)
+    other = tmp_path / "x.obj"
+    other.write_text("v 0 0 0\n")
+    with pytest.raises(ValueError, match="unknown point-cloud extension"):
+        gio.read_point_cloud(other)
+    xyz = tmp_path / "a.xyz"
+    xyz.write_text("1 2 3\n")
+    with pytest.raises(ValueError, match="unknown units"):
+        gio.read_xyz(xyz, units="inch")
+    with pytest.raises(TypeError, match="units"):
+        gio.read_xyz(xyz, units=1000)
+    with pytest.raises(ValueError, match="shape"):
+        gio.write_ply(tmp_path / "w.ply", np.zeros((3, 2)))
+    with pytest.raises(ValueError, match="colors"):
+        gio.write_pcd(tmp_path / "w.pcd", np.zeros((2, 3)), colors=np.full((2, 3), 300))
+    with pytest.raises(ValueError, match="PLY format"):
+        gio.write_ply(tmp_path / "w.ply", np.zeros((2, 3)), format="binary")
+
+
+def test_read_mesh_errors(tmp_path):
+    with pytest.raises(FileNotFoundError):
+        gio.read_mesh(tmp_path / "none.obj")
+    cloud_only = tmp_path / "pts.ply"
+    gio.write_ply(cloud_only, np.random.default_rng(0).normal(size=(10, 3)), format="ascii")
+    with pytest.raises(ValueError, match="no triangles"):
+        gio.read_mesh(cloud_only)
+    garbage = tmp_path / "g.stl"
+    garbage.write_bytes(b"\x00\x01garbage" * 3)
+    with pytest.raises(ValueError, match="g.stl"):
+        gio.read_mesh(garbage)
+
+
+# ----------------------------------------------------------------------------- real files
+
+@needs_data
+def test_real_kinect_binary_compressed():
+    """PCL's 640 × 480 Kinect frame: our decoder against the byte-by-byte reference."""
+    path = DATA / "scans" / "milk_cartoon_all_small_clorox.pcd"
+    pc = gio.read_pcd(path)
+    raw = path.read_bytes()
+    pos = raw.index(b"DATA binary_compressed\n") + len(b"DATA binary_compressed\n")
+    csize, usize = struct.unpack_from("<II", raw, pos)
+    ref = lzf_decompress_reference(raw[pos + 8:pos + 8 + csize], usize)
+    n = 640 * 480
+    xyz = np.frombuffer(ref, "<f4", count=3 * n).reshape(3, n).T   # column-major x, y, z
+    rgba = np.frombuffer(ref, "<u4", count=n, offset=12 * n)
+    keep = np.isfinite(xyz).all(axis=1)
+    assert len(pc) + pc.dropped_nan == n
+    assert pc.dropped_nan == n - keep.sum() > 0
+    np.testing.assert_array_equal(pc.points, xyz[keep].astype(np.float64))
+    np.testing.assert_array_equal(pc.colors[:, 0], (rgba[keep] >> 16) & 255)
+    # A Kinect sees 0.5–4 m in front of it (metres, camera frame, z forward).
+    assert 0.45 < pc.points[:, 2].min() and pc.points[:, 2].max() < 4.5
+
+
+@needs_data
+def test_real_files_units_and_shapes():
+    bun0 = gio.read_point_cloud(DATA / "scans" / "bun0.pcd")
+    assert len(bun0) == 397 and bun0.normals is not None
+    np.testing.assert_allclose(np.linalg.norm(bun0.normals, axis=1), 1.0)
+    spray = gio.read_point_cloud(DATA / "nuklei" / "spray_view.pcd", units="mm")
+    assert len(spray) == 8215 and spray.colors is not None
+    assert 0.5 < np.median(spray.points[:, 2]) < 0.8    # 636 mm away
+    with pytest.warns(gio.UnitsWarning):
+        gio.read_point_cloud(DATA / "scans" / "parasaurolophus_6700.ply")
+    dino = gio.read_point_cloud(DATA / "scans" / "parasaurolophus_6700.ply", units="mm")
+    assert len(dino) == 6700
+    assert 0.3 < np.linalg.norm(np.ptp(dino.points, axis=0)) < 0.4   # diameter ≈ 364 mm
+    bottle = gio.read_point_cloud(DATA / "nuklei" / "bottle.xyz", units="mm")
+    assert len(bottle) == 659
+    se3 = gio.read_nuklei_txt(DATA / "nuklei" / "points1.txt")
+    assert se3.shape == (100, 7)
+    raw = np.loadtxt(DATA / "nuklei" / "points1.txt")
+    np.testing.assert_allclose(se3[:, :3], raw[:, :3] / 1000)
+
+
+@needs_data
+def test_real_meshes():
+    bunny = gio.read_mesh(DATA / "scans" / "stanford-bunny.obj")
+    assert len(bunny.faces) == 69451
+    assert 0.15 < np.ptp(bunny.vertices, axis=0).max() < 0.2
+    dino = gio.read_mesh(DATA / "scans" / "parasaurolophus_6700.ply", units="mm")
+    assert len(dino.faces) == 9140 and np.ptp(dino.vertices, axis=0).max() < 0.3
