@@ -17,14 +17,20 @@ from . import _core
 from .conventions import IDENTITY_POSE
 from .correlation import cross_correlation, sample_cross_correlation
 from .density import R3S2Density, SE3Density, load_density
+from .pose import PoseEstimate, Recognition, estimate_pose, pose_scores, recognize
 
 __version__: str = _core.__version__
 
 __all__ = [
     "IDENTITY_POSE",
+    "PoseEstimate",
     "R3S2Density",
+    "Recognition",
     "SE3Density",
     "cross_correlation",
+    "estimate_pose",
+    "pose_scores",
+    "recognize",
     "load_density",
     "num_threads",
     "sample_cross_correlation",
@@ -32,13 +38,15 @@ __all__ = [
     "conventions",
     "grasp",
     "io",
+    "scenes",
+    "visual",
 ]
 
 # Subpackages with heavy dependencies (MuJoCo, trimesh) load on first use.
 _LAZY = {"grasp", "io", "scenes", "visual", "plot", "demo"}
 
 if TYPE_CHECKING:
-    from . import grasp, io  # noqa: F401
+    from . import grasp, io, scenes, visual  # noqa: F401
 
 
 def set_num_threads(n: int) -> None:
