@@ -6,8 +6,11 @@ MCMC with parallel chains in the Rust core. Two presets:
 * ``method="reference"`` — Nuklei's algorithm and defaults (8 chains, n = min(|model|, 1000)
   particles per score, 10·n steps, 75 % single-point independent proposals, T from 0.5 to 0.05
   over the first 20 % of the chain);
-* ``method="fast"`` (default) — point-pair independent proposals, delayed acceptance on a
-  48-particle screen, 300 particles per score, 2 000 steps per chain and a greedy refinement.
+* ``method="fast"`` (default) — point-pair independent proposals, robust scores (each model
+  particle contributes ``min(s(x)/s_sat, 1)``, ``s_sat`` half the scene's median self-density, so
+  the score is the fraction of the model the scene supports and dense clutter cannot outweigh a
+  partly seen object), delayed acceptance on a 48-particle screen, 300 particles per score,
+  2 000 steps per chain and a greedy refinement.
 
 Every preset value can be overridden by keyword (``steps=``, ``model_points=``, …). Results are
 identical for a seed whatever the number of threads.
@@ -26,7 +29,7 @@ from .density import R3S2Density, _seed, as_rows
 __all__ = ["PoseEstimate", "Recognition", "estimate_pose", "pose_scores", "recognize"]
 
 _OVERRIDES = {"steps", "model_points", "screen_points", "independent_fraction", "temperature", "anneal_fraction",
-              "local_position", "local_orientation", "proposals", "refine_steps"}
+              "local_position", "local_orientation", "proposals", "refine_steps", "saturation"}
 
 
 @dataclass(frozen=True)
@@ -80,10 +83,12 @@ def estimate_pose(model: R3S2Density, scene: R3S2Density, *, chains: int = 8, se
                         seconds=time.perf_counter() - t0, method=method, settings=kw)
 
 
-def pose_scores(model: R3S2Density, scene: R3S2Density, poses) -> NDArray[np.float64]:
-    """Score of each pose ``(m, 7)``: the mean scene density at the moved model particles."""
+def pose_scores(model: R3S2Density, scene: R3S2Density, poses, *, saturation: float = 0.0) -> NDArray[np.float64]:
+    """Score of each pose ``(m, 7)``: the mean scene density at the moved model particles
+    (``saturation=0``, the cross-correlation of Eq. 2.25), or the fraction of model particles the
+    scene supports (``saturation > 0``, contributions ``min(s/s_sat, 1)``)."""
     _check_models(model, scene)
-    return _core.pose_scores(model._impl, scene._impl, as_rows(poses, 7, "poses"))
+    return _core.pose_scores(model._impl, scene._impl, as_rows(poses, 7, "poses"), float(saturation))
 
 
 @dataclass(frozen=True)
@@ -95,29 +100,25 @@ class Recognition:
     ranking: list
 
 
-def recognize(models: dict[str, R3S2Density], scene: R3S2Density, *, threshold: float = 0.3,
+def recognize(models: dict[str, R3S2Density], scene: R3S2Density, *, threshold: float = 0.2,
               seed: int | None = None, **kw) -> Recognition:
     """Rank ``models`` by their normalised pose likelihood in ``scene``; ``best`` is ``None`` when
     no model reaches ``threshold``.
 
-    The normalised score divides a model's pose score by the score the model gets against itself
-    at the identity (what a complete, noise-free view of it would give), so models of different
-    sizes and densities compare on one scale: about 1 when all of a model is seen, the visible
-    fraction under occlusion, near 0 when the model is absent.
+    The normalised likelihood of a model is its robust score at its estimated pose: the fraction
+    of its particles the scene supports (1 for a complete view, the visible fraction under
+    occlusion, near 0 when absent), which compares models of any size and density on one scale.
     """
-    if not models:
-        raise ValueError("recognize needs at least one model")
+    if not isinstance(models, dict) or not models:
+        raise ValueError("recognize needs a non-empty dict {name: model}")
+    if not 0.0 < threshold < 1.0:
+        raise ValueError(f"threshold must lie in (0, 1), got {threshold}")
     s = _seed(seed)
     ranking = []
     for i, (name, model) in enumerate(models.items()):
         est = estimate_pose(model, scene, seed=(s + i) % 2**64, **kw)
-        own = model.with_bandwidths(position_bandwidth=scene.position_bandwidth,
-                                    orientation_bandwidth=scene.orientation_bandwidth)
-        self_score = float(pose_scores(model, own, np.array([[0, 0, 0, 1, 0, 0, 0.0]]))[0])
-        # Scene densities have weights summing to one over *all* scene particles: rescale so a
-        # scene made of exactly the model's particles would score 1.
-        norm = est.score / self_score * len(scene) / len(model)
-        ranking.append((name, float(norm), est))
+        explained = float(pose_scores(model, scene, est.pose[None], saturation=0.5)[0])
+        ranking.append((name, explained, est))
     ranking.sort(key=lambda r: -r[1])
     best = ranking[0][0] if ranking[0][1] >= threshold else None
     return Recognition(best=best, ranking=ranking)

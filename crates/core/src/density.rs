@@ -55,7 +55,7 @@ struct TreeView<O: Orientation> {
     positions: Vec<Vec3>,
     orientations: Vec<O::Value>,
     weights: Vec<f64>,
-    /// Columns x, y, z, then the D orientation components.
+    /// Columns x, y, z, then four orientation components (the fourth zero on S²).
     columns: Vec<Vec<f64>>,
 }
 
@@ -188,11 +188,12 @@ impl<O: Orientation> Density<O> {
                 .map(|k| positions.iter().map(|p| p[k]).collect())
                 .collect();
             let mut buf = [0.0; 4];
-            let mut ocols = vec![Vec::with_capacity(positions.len()); O::DIM];
+            // Always four orientation columns (zeros in the fourth for S²): one branch-free loop.
+            let mut ocols = vec![Vec::with_capacity(positions.len()); 4];
             for o in &orientations {
                 O::write(o, &mut buf);
                 for (k, col) in ocols.iter_mut().enumerate() {
-                    col.push(buf[k]);
+                    col.push(if k < O::DIM { buf[k] } else { 0.0 });
                 }
             }
             columns.extend(ocols);
@@ -257,14 +258,18 @@ impl<O: Orientation> Density<O> {
                         let end = (start + crate::kdtree::LEAF_SIZE).min(leaf_end);
                         let len = end - start;
                         let (x, y, z) = (&c[0][start..end], &c[1][start..end], &c[2][start..end]);
+                        let (o0, o1, o2, o3) = (
+                            &c[3][start..end],
+                            &c[4][start..end],
+                            &c[5][start..end],
+                            &c[6][start..end],
+                        );
+                        let (e, a) = (&mut e[..len], &mut a[..len]);
                         for j in 0..len {
                             let d2 = (x[j] - p[0]).powi(2)
                                 + (y[j] - p[1]).powi(2)
                                 + (z[j] - p[2]).powi(2);
-                            let mut dot = 0.0;
-                            for (m, obm) in ob.iter().enumerate().take(O::DIM) {
-                                dot += c[3 + m][start + j] * obm;
-                            }
+                            let dot = o0[j] * ob[0] + o1[j] * ob[1] + o2[j] * ob[2] + o3[j] * ob[3];
                             let aj = dot.abs().min(1.0);
                             a[j] = aj;
                             e[j] = k.gaussian_exponent(d2, aj);

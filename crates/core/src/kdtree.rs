@@ -221,7 +221,9 @@ mod knn_tests {
     #[test]
     fn k_nearest_matches_brute_force() {
         let mut rng = Rng::stream(9, 0);
-        let pts: Vec<Vec3> = (0..2000).map(|_| [rng.uniform(), rng.uniform(), rng.uniform()]).collect();
+        let pts: Vec<Vec3> = (0..2000)
+            .map(|_| [rng.uniform(), rng.uniform(), rng.uniform()])
+            .collect();
         let tree = KdTree::build(&pts);
         let mut out = Vec::new();
         for _ in 0..30 {
@@ -230,7 +232,12 @@ mod knn_tests {
             let mut brute: Vec<(f64, u32)> = pts
                 .iter()
                 .enumerate()
-                .map(|(i, p)| ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2), i as u32))
+                .map(|(i, p)| {
+                    (
+                        (p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2),
+                        i as u32,
+                    )
+                })
                 .collect();
             brute.sort_by(|a, b| a.0.total_cmp(&b.0));
             let want: Vec<u32> = brute[..10].iter().map(|e| e.1).collect();

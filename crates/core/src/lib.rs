@@ -20,6 +20,7 @@ pub mod manifold;
 pub mod normals;
 pub mod parallel;
 pub mod pose;
+pub mod ppf;
 pub mod rng;
 pub mod rotation;
 pub mod special;

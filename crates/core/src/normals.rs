@@ -65,10 +65,15 @@ pub fn symmetric_eigen3(m: [[f64; 3]; 3]) -> ([f64; 3], [[f64; 3]; 3]) {
 /// nearest neighbours (itself included). Needs `k ≥ 3` and at least 3 points.
 pub fn estimate_normals(points: &[Vec3], k: usize) -> crate::Result<(Vec<Vec3>, Vec<f64>)> {
     if points.len() < 3 {
-        return Err(crate::invalid!("normal estimation needs at least 3 points, got {}", points.len()));
+        return Err(crate::invalid!(
+            "normal estimation needs at least 3 points, got {}",
+            points.len()
+        ));
     }
     if k < 3 {
-        return Err(crate::invalid!("normal estimation needs k >= 3 neighbours, got {k}"));
+        return Err(crate::invalid!(
+            "normal estimation needs k >= 3 neighbours, got {k}"
+        ));
     }
     if let Some(i) = points.iter().position(|p| p.iter().any(|c| !c.is_finite())) {
         return Err(crate::invalid!("points[{i}] is not finite"));
@@ -98,7 +103,11 @@ pub fn estimate_normals(points: &[Vec3], k: usize) -> crate::Result<(Vec<Vec3>, 
                 let (vals, vecs) = symmetric_eigen3(c);
                 let total = vals[0].max(0.0) + vals[1].max(0.0) + vals[2].max(0.0);
                 let n = [vecs[0][0], vecs[1][0], vecs[2][0]];
-                let curvature = if total > 0.0 { vals[0].max(0.0) / total } else { 0.0 };
+                let curvature = if total > 0.0 {
+                    vals[0].max(0.0) / total
+                } else {
+                    0.0
+                };
                 (rotation::normalize3(&n), curvature)
             })
             .collect()
@@ -120,7 +129,9 @@ pub fn orient_towards(points: &[Vec3], normals: &mut [Vec3], viewpoint: &Vec3) {
 /// average (or pick) the points of each cell to down-sample.
 pub fn voxel_labels(points: &[Vec3], voxel: f64) -> crate::Result<(Vec<u32>, usize)> {
     if !(voxel.is_finite() && voxel > 0.0) {
-        return Err(crate::invalid!("voxel size must be a positive number of metres, got {voxel}"));
+        return Err(crate::invalid!(
+            "voxel size must be a positive number of metres, got {voxel}"
+        ));
     }
     if let Some(i) = points.iter().position(|p| p.iter().any(|c| !c.is_finite())) {
         return Err(crate::invalid!("points[{i}] is not finite"));
@@ -129,7 +140,11 @@ pub fn voxel_labels(points: &[Vec3], voxel: f64) -> crate::Result<(Vec<u32>, usi
     let labels = points
         .iter()
         .map(|p| {
-            let key = ((p[0] / voxel).floor() as i64, (p[1] / voxel).floor() as i64, (p[2] / voxel).floor() as i64);
+            let key = (
+                (p[0] / voxel).floor() as i64,
+                (p[1] / voxel).floor() as i64,
+                (p[2] / voxel).floor() as i64,
+            );
             let next = cells.len() as u32;
             *cells.entry(key).or_insert(next)
         })

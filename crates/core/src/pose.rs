@@ -8,26 +8,27 @@
 //! is the estimate.
 //!
 //! Proposals: *independent* (a random model particle aligned onto a random scene particle, a
-//! uniformly random spin about the normal — the reference algorithm), or the same from a
-//! *point pair* (a second scene point at a model-like distance and a model pair of matching
-//! point-pair feature fixes the spin), and *local* ones (an SE(3) kernel about the current pose,
+//! uniformly random spin about the normal — the reference algorithm), or *point-pair votes*
+//! (a random scene point's partners vote for a model point and spin through a table of
+//! point-pair features, [`crate::ppf`]), and *local* ones (an SE(3) kernel about the current pose,
 //! rotating about the model's centre, bandwidth shrinking along the chain).
 //!
 //! Speed-up over the reference (where this module departs from it, and why): *delayed
 //! acceptance* (Christen & Fox 2005) screens each proposal on a few model particles and pays for
 //! the full score only when the screen passes; with the screen's ratio divided out in the second
-//! stage the chain keeps the same invariant law. Point-pair proposals land near the true pose far
-//! more often than single-point ones, whose spin is a guess.
+//! stage the chain keeps the same invariant law. Point-pair votes land near the true pose whenever the
+//! random scene point lies on the object; single-point proposals also need the right model point
+//! and a lucky spin.
 
 use crate::correlation::Alignment;
 use crate::density::{EvalMethod, R3S2Density};
 use crate::kdtree::KdTree;
 use crate::manifold::{Direction, Orientation};
 use crate::parallel;
+use crate::ppf::{PpfModel, PpfParams};
 use crate::rng::Rng;
-use crate::rotation::{self, Pose, Quat, Vec3};
+use crate::rotation::{self, Pose, Vec3};
 use rayon::prelude::*;
-use std::collections::HashMap;
 
 /// How independent proposals are made.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -60,6 +61,9 @@ pub struct PoseSearch {
     pub proposals: Proposals,
     /// Greedy refinement steps after the chain (0: none).
     pub refine_steps: usize,
+    /// Robust scoring: each model particle contributes `min(s(x)/s_sat, 1)` with `s_sat` this
+    /// fraction of the scene's median self-density (0: the plain cross-correlation).
+    pub saturation: f64,
     pub seed: u64,
 }
 
@@ -67,7 +71,12 @@ impl PoseSearch {
     /// Nuklei's defaults for a model of `model_len` particles and diameter `diameter` (m):
     /// 8 chains, n = min(|model|, 1000), 10·n steps, 75 % independent proposals, T from 0.5 to
     /// 0.05 over the first 20 % of the chain, no screen, single-point proposals, no refinement.
-    pub fn reference(model_len: usize, diameter: f64, scene_bandwidth: f64, seed: u64) -> PoseSearch {
+    pub fn reference(
+        model_len: usize,
+        diameter: f64,
+        scene_bandwidth: f64,
+        seed: u64,
+    ) -> PoseSearch {
         let n = model_len.min(1000);
         PoseSearch {
             chains: 8,
@@ -81,12 +90,13 @@ impl PoseSearch {
             local_orientation: (0.5, 0.05),
             proposals: Proposals::SinglePoint,
             refine_steps: 0,
+            saturation: 0.0,
             seed,
         }
     }
 
-    /// The project's defaults: point-pair proposals, a 48-particle delayed-acceptance screen,
-    /// 300 particles per score, 2 000 steps, and a greedy refinement on the full model.
+    /// The project's defaults: point-pair proposals, robust (saturated) scores, a 48-particle
+    /// delayed-acceptance screen, 300 particles per score, 2 000 steps, and a greedy refinement.
     pub fn fast(model_len: usize, diameter: f64, scene_bandwidth: f64, seed: u64) -> PoseSearch {
         PoseSearch {
             chains: 8,
@@ -96,25 +106,45 @@ impl PoseSearch {
             independent_fraction: 0.6,
             proposals: Proposals::PointPairs,
             refine_steps: 300,
+            saturation: 0.5,
             ..PoseSearch::reference(model_len, diameter, scene_bandwidth, seed)
         }
     }
 
     fn validate(&self) -> crate::Result<()> {
         if self.chains == 0 || self.steps == 0 || self.model_points == 0 {
-            return Err(crate::invalid!("chains, steps and model_points must be >= 1"));
+            return Err(crate::invalid!(
+                "chains, steps and model_points must be >= 1"
+            ));
         }
         let (t0, t1) = self.temperature;
         if !(t0 > 0.0 && t1 > 0.0 && t0.is_finite() && t1.is_finite()) {
-            return Err(crate::invalid!("temperatures must be positive, got {t0} and {t1}"));
+            return Err(crate::invalid!(
+                "temperatures must be positive, got {t0} and {t1}"
+            ));
         }
-        if !(0.0..=1.0).contains(&self.independent_fraction) || !(0.0..=1.0).contains(&self.anneal_fraction) {
-            return Err(crate::invalid!("independent_fraction and anneal_fraction must lie in [0, 1]"));
+        if !(0.0..=1.0).contains(&self.independent_fraction)
+            || !(0.0..=1.0).contains(&self.anneal_fraction)
+        {
+            return Err(crate::invalid!(
+                "independent_fraction and anneal_fraction must lie in [0, 1]"
+            ));
         }
-        for (name, (a, b)) in [("local_position", self.local_position), ("local_orientation", self.local_orientation)] {
+        for (name, (a, b)) in [
+            ("local_position", self.local_position),
+            ("local_orientation", self.local_orientation),
+        ] {
             if !(a > 0.0 && b > 0.0 && a.is_finite() && b.is_finite()) {
-                return Err(crate::invalid!("{name} bandwidths must be positive, got ({a}, {b})"));
+                return Err(crate::invalid!(
+                    "{name} bandwidths must be positive, got ({a}, {b})"
+                ));
             }
+        }
+        if !(self.saturation.is_finite() && self.saturation >= 0.0) {
+            return Err(crate::invalid!(
+                "saturation must be >= 0, got {}",
+                self.saturation
+            ));
         }
         Ok(())
     }
@@ -139,76 +169,89 @@ impl PoseEstimate {
     }
 }
 
-/// Mean unnormalised scene density at the model particles `idx` moved by `x`: the Monte Carlo
-/// cross-correlation of Eq. 2.25 with the model particles as draws.
-pub fn score(model: &R3S2Density, scene: &R3S2Density, x: &Pose, idx: &[u32]) -> f64 {
-    partial_sum(model, scene, x, idx) / idx.len().max(1) as f64
+/// How a model particle's scene density becomes its contribution to a pose score.
+#[derive(Debug, Clone, Copy)]
+pub struct Scoring {
+    /// `0`: the plain density (Eq. 2.25); else contributions `min(s/s_sat, 1)`.
+    pub s_sat: f64,
+}
+
+impl Scoring {
+    /// Plain cross-correlation.
+    pub const PLAIN: Scoring = Scoring { s_sat: 0.0 };
+
+    /// Robust scoring with `s_sat = fraction × median` of the scene density at (up to 512 of)
+    /// its own particles: the level a model particle lying on a seen surface reaches. Saturation
+    /// turns the score into the fraction of model particles the scene supports, so dense clutter
+    /// (a table near the camera) cannot outweigh a partly visible object. `fraction = 0`: plain.
+    pub fn robust(scene: &R3S2Density, fraction: f64) -> Scoring {
+        if fraction <= 0.0 {
+            return Scoring::PLAIN;
+        }
+        let (sp, so) = (scene.positions(), scene.orientations());
+        let stride = (sp.len() / 512).max(1);
+        let mut v: Vec<f64> = (0..sp.len())
+            .step_by(stride)
+            .map(|i| scene.value_at(&sp[i], &so[i], EvalMethod::Tree))
+            .collect();
+        v.sort_by(f64::total_cmp);
+        let median = v[v.len() / 2];
+        Scoring {
+            s_sat: if median > 0.0 { fraction * median } else { 0.0 },
+        }
+    }
+
+    #[inline]
+    fn contribution(&self, v: f64) -> f64 {
+        if self.s_sat > 0.0 {
+            (v / self.s_sat).min(1.0)
+        } else {
+            v
+        }
+    }
+}
+
+/// Score of pose `x`: the mean contribution of the model particles `idx` moved by `x` — with
+/// [`Scoring::PLAIN`], the Monte Carlo cross-correlation of Eq. 2.25 with the model particles
+/// as draws (unnormalised scene density).
+pub fn score(
+    model: &R3S2Density,
+    scene: &R3S2Density,
+    x: &Pose,
+    idx: &[u32],
+    scoring: Scoring,
+) -> f64 {
+    partial_sum(model, scene, x, idx, scoring) / idx.len().max(1) as f64
 }
 
 #[inline]
-fn partial_sum(model: &R3S2Density, scene: &R3S2Density, x: &Pose, idx: &[u32]) -> f64 {
+fn partial_sum(
+    model: &R3S2Density,
+    scene: &R3S2Density,
+    x: &Pose,
+    idx: &[u32],
+    scoring: Scoring,
+) -> f64 {
     let (mp, mo) = (model.positions(), model.orientations());
     idx.iter()
         .map(|&i| {
             let i = i as usize;
-            scene.value_at(&x.apply(&mp[i]), &Direction::transform(x, &mo[i]), EvalMethod::Tree)
+            scoring.contribution(scene.value_at(
+                &x.apply(&mp[i]),
+                &Direction::transform(x, &mo[i]),
+                EvalMethod::Tree,
+            ))
         })
         .sum()
 }
 
-/// Point-pair feature of two oriented points with axial normals: quantised distance and the
-/// absolute cosines `|n₁·d̂|`, `|n₂·d̂|`, `|n₁·n₂|`.
-#[derive(Debug, Clone, Copy)]
-struct PairFeature {
-    d_step: f64,
-    c_step: f64,
-}
-
-impl PairFeature {
-    fn key(&self, p1: &Vec3, n1: &Vec3, p2: &Vec3, n2: &Vec3) -> Option<(u32, u8, u8, u8)> {
-        let d = rotation::sub3(p2, p1);
-        let len = rotation::norm3(&d);
-        if len <= 0.0 {
-            return None;
-        }
-        let u = rotation::scale3(&d, 1.0 / len);
-        let q = |c: f64| (c.abs().min(1.0) / self.c_step) as u8;
-        Some(((len / self.d_step) as u32, q(rotation::dot3(n1, &u)), q(rotation::dot3(n2, &u)), q(rotation::dot3(n1, n2))))
-    }
-}
-
-/// Local frame of an oriented point and a direction to a second point: columns `(n', e₂, e₃)`
-/// with the axial normal's sign fixed by `n'·d ≥ 0`. `None` when `n ∥ d`.
-fn pair_frame(p1: &Vec3, n1: &Vec3, p2: &Vec3) -> Option<[[f64; 3]; 3]> {
-    let d = rotation::sub3(p2, p1);
-    let n = if rotation::dot3(n1, &d) < 0.0 { rotation::scale3(n1, -1.0) } else { *n1 };
-    let tang = rotation::sub3(&d, &rotation::scale3(&n, rotation::dot3(&d, &n)));
-    let tl = rotation::norm3(&tang);
-    if tl < 1e-9 * rotation::norm3(&d).max(1e-300) {
-        return None;
-    }
-    let e2 = rotation::scale3(&tang, 1.0 / tl);
-    let e3 = rotation::cross(&n, &e2);
-    Some([[n[0], e2[0], e3[0]], [n[1], e2[1], e3[1]], [n[2], e2[2], e3[2]]])
-}
-
-fn quat_from_rotation_matrix(m: &[[f64; 3]; 3]) -> Quat {
-    // Shepperd's method: branch on the largest diagonal combination for stability.
-    let tr = m[0][0] + m[1][1] + m[2][2];
-    let q = if tr > 0.0 {
-        let s = (tr + 1.0).sqrt() * 2.0;
-        [0.25 * s, (m[2][1] - m[1][2]) / s, (m[0][2] - m[2][0]) / s, (m[1][0] - m[0][1]) / s]
-    } else if m[0][0] > m[1][1] && m[0][0] > m[2][2] {
-        let s = (1.0 + m[0][0] - m[1][1] - m[2][2]).sqrt() * 2.0;
-        [(m[2][1] - m[1][2]) / s, 0.25 * s, (m[0][1] + m[1][0]) / s, (m[0][2] + m[2][0]) / s]
-    } else if m[1][1] > m[2][2] {
-        let s = (1.0 + m[1][1] - m[0][0] - m[2][2]).sqrt() * 2.0;
-        [(m[0][2] - m[2][0]) / s, (m[0][1] + m[1][0]) / s, 0.25 * s, (m[1][2] + m[2][1]) / s]
-    } else {
-        let s = (1.0 + m[2][2] - m[0][0] - m[1][1]).sqrt() * 2.0;
-        [(m[1][0] - m[0][1]) / s, (m[0][2] + m[2][0]) / s, (m[1][2] + m[2][1]) / s, 0.25 * s]
-    };
-    rotation::normalize4(&q)
+/// Per-chain scratch buffers of the point-pair proposals.
+#[derive(Default)]
+struct Scratch {
+    near: Vec<u32>,
+    picked: Vec<u32>,
+    partners: Vec<(Vec3, Vec3)>,
+    votes: Vec<u16>,
 }
 
 /// Everything the chains share, built once per search.
@@ -216,53 +259,45 @@ struct Context<'a> {
     model: &'a R3S2Density,
     scene: &'a R3S2Density,
     params: &'a PoseSearch,
+    scoring: Scoring,
     centroid: Vec3,
     scene_tree: KdTree,
-    feature: PairFeature,
-    pair_range: (f64, f64),
-    pair_table: HashMap<(u32, u8, u8, u8), Vec<(u32, u32)>>,
+    ppf: Option<PpfModel>,
 }
 
 impl<'a> Context<'a> {
-    fn new(model: &'a R3S2Density, scene: &'a R3S2Density, params: &'a PoseSearch, diameter: f64) -> Self {
+    fn new(
+        model: &'a R3S2Density,
+        scene: &'a R3S2Density,
+        params: &'a PoseSearch,
+        diameter: f64,
+    ) -> Self {
         let mp = model.positions();
         let mut centroid = [0.0; 3];
         for p in mp {
             centroid = rotation::add3(&centroid, p);
         }
         let centroid = rotation::scale3(&centroid, 1.0 / mp.len() as f64);
-        let feature = PairFeature { d_step: 0.04 * diameter, c_step: 0.125 };
-        let pair_range = (0.2 * diameter, 0.6 * diameter);
-        let mut pair_table: HashMap<(u32, u8, u8, u8), Vec<(u32, u32)>> = HashMap::new();
-        if params.proposals == Proposals::PointPairs {
-            // A deterministic subset of at most 400 model particles keeps the table small.
-            let stride = (mp.len() / 400).max(1);
-            let sub: Vec<usize> = (0..mp.len()).step_by(stride).collect();
-            let mo = model.orientations();
-            for &i in &sub {
-                for &j in &sub {
-                    if i == j {
-                        continue;
-                    }
-                    let d = rotation::norm3(&rotation::sub3(&mp[j], &mp[i]));
-                    if d < pair_range.0 || d > pair_range.1 {
-                        continue;
-                    }
-                    if let Some(k) = feature.key(&mp[i], &mo[i], &mp[j], &mo[j]) {
-                        pair_table.entry(k).or_default().push((i as u32, j as u32));
-                    }
-                }
-            }
-        }
+        let ppf = (params.proposals == Proposals::PointPairs).then(|| {
+            // Deterministic subsets keep the table small: ≤ 150 references, ≤ 400 partners.
+            let refs: Vec<usize> = (0..mp.len()).step_by((mp.len() / 150).max(1)).collect();
+            let partners: Vec<usize> = (0..mp.len()).step_by((mp.len() / 400).max(1)).collect();
+            PpfModel::build(
+                mp,
+                model.orientations(),
+                &refs,
+                &partners,
+                PpfParams::for_diameter(diameter),
+            )
+        });
         Context {
             model,
             scene,
             params,
+            scoring: Scoring::robust(scene, params.saturation),
             centroid,
             scene_tree: KdTree::build(scene.positions()),
-            feature,
-            pair_range,
-            pair_table,
+            ppf,
         }
     }
 
@@ -273,51 +308,48 @@ impl<'a> Context<'a> {
         let i = rng.below(mp.len());
         let j = rng.below(sp.len());
         // Axial normals: either sign of the scene normal, at random.
-        let n = if rng.sign() < 0.0 { Direction::negate(&so[j]) } else { so[j] };
+        let n = if rng.sign() < 0.0 {
+            Direction::negate(&so[j])
+        } else {
+            so[j]
+        };
         Direction::align(&(mp[i], mo[i]), &(sp[j], n), rng)
     }
 
-    /// Point-pair proposal; falls back to a single point when no pair matches.
-    fn point_pair(&self, rng: &mut Rng, nbrs: &mut Vec<u32>) -> Pose {
+    /// Point-pair voting proposal from a random scene reference point; falls back to a single
+    /// point when nothing matches.
+    fn point_pair(&self, rng: &mut Rng, scratch: &mut Scratch) -> Pose {
+        let Some(ppf) = &self.ppf else {
+            return self.single_point(rng);
+        };
         let (sp, so) = (self.scene.positions(), self.scene.orientations());
-        for _attempt in 0..4 {
-            let a = rng.below(sp.len());
-            // A uniformly chosen scene point at a model-like distance from `a`.
-            nbrs.clear();
-            let (lo2, hi2) = (self.pair_range.0.powi(2), self.pair_range.1.powi(2));
-            let order = self.scene_tree.order();
-            self.scene_tree.for_each_leaf_near(&sp[a], hi2, |s, e| {
-                for &i in &order[s..e] {
-                    let d2 = (0..3).map(|k| (sp[i as usize][k] - sp[a][k]).powi(2)).sum::<f64>();
-                    if d2 >= lo2 && d2 <= hi2 {
-                        nbrs.push(i);
-                    }
-                }
-            });
-            if nbrs.is_empty() {
-                continue;
-            }
-            let b = nbrs[rng.below(nbrs.len())] as usize;
-            let Some(key) = self.feature.key(&sp[a], &so[a], &sp[b], &so[b]) else { continue };
-            let Some(cands) = self.pair_table.get(&key) else { continue };
-            let (i, j) = cands[rng.below(cands.len())];
-            let (mp, mo) = (self.model.positions(), self.model.orientations());
-            let (Some(fm), Some(fs)) = (pair_frame(&mp[i as usize], &mo[i as usize], &mp[j as usize]), pair_frame(&sp[a], &so[a], &sp[b]))
-            else {
-                continue;
-            };
-            // R = F_s F_mᵀ maps the model frame onto the scene frame.
-            let mut r = [[0.0; 3]; 3];
-            for (row, rrow) in r.iter_mut().enumerate() {
-                for (col, v) in rrow.iter_mut().enumerate() {
-                    *v = (0..3).map(|k| fs[row][k] * fm[col][k]).sum();
+        let a = rng.below(sp.len());
+        let pp = ppf.params();
+        let (lo2, hi2) = (pp.min_distance.powi(2), pp.max_distance.powi(2));
+        let order = self.scene_tree.order();
+        scratch.near.clear();
+        self.scene_tree.for_each_leaf_near(&sp[a], hi2, |s, e| {
+            for &i in &order[s..e] {
+                let d2 = (0..3)
+                    .map(|k| (sp[i as usize][k] - sp[a][k]).powi(2))
+                    .sum::<f64>();
+                if d2 >= lo2 && d2 <= hi2 {
+                    scratch.near.push(i);
                 }
             }
-            let q = quat_from_rotation_matrix(&r);
-            let t = rotation::sub3(&sp[a], &rotation::rotate(&q, &mp[i as usize]));
-            return Pose { t, q };
+        });
+        crate::ppf::pick_partners(&scratch.near, 48, rng, &mut scratch.picked);
+        scratch.partners.clear();
+        scratch.partners.extend(
+            scratch
+                .picked
+                .iter()
+                .map(|&i| (sp[i as usize], so[i as usize])),
+        );
+        match ppf.vote(&sp[a], &so[a], &scratch.partners, &mut scratch.votes) {
+            Some((pose, count)) if count >= 3 => pose,
+            _ => self.single_point(rng),
         }
-        self.single_point(rng)
     }
 
     /// Local proposal: Gaussian translation and vMF rotation about the model's current centre.
@@ -326,14 +358,21 @@ impl<'a> Context<'a> {
         let dq = crate::manifold::Quaternion::sample_vmf(&[1.0, 0.0, 0.0, 0.0], kappa, rng);
         let q = rotation::normalize4(&rotation::qmul(&dq, &x.q));
         let c = x.apply(&self.centroid);
-        let c2 = [c[0] + sigma_t * rng.normal(), c[1] + sigma_t * rng.normal(), c[2] + sigma_t * rng.normal()];
-        Pose { t: rotation::sub3(&c2, &rotation::rotate(&q, &self.centroid)), q }
+        let c2 = [
+            c[0] + sigma_t * rng.normal(),
+            c[1] + sigma_t * rng.normal(),
+            c[2] + sigma_t * rng.normal(),
+        ];
+        Pose {
+            t: rotation::sub3(&c2, &rotation::rotate(&q, &self.centroid)),
+            q,
+        }
     }
 
-    fn independent(&self, rng: &mut Rng, nbrs: &mut Vec<u32>) -> Pose {
+    fn independent(&self, rng: &mut Rng, scratch: &mut Scratch) -> Pose {
         match self.params.proposals {
             Proposals::SinglePoint => self.single_point(rng),
-            Proposals::PointPairs => self.point_pair(rng, nbrs),
+            Proposals::PointPairs => self.point_pair(rng, scratch),
         }
     }
 
@@ -349,25 +388,35 @@ impl<'a> Context<'a> {
         let n = p.model_points.min(m);
         let n1 = p.screen_points.min(n);
         let eval = &perm[..n];
-        let mut nbrs = Vec::new();
+        let mut nbrs = Scratch::default();
 
         let mut x = self.independent(&mut rng, &mut nbrs);
-        let mut head = partial_sum(self.model, self.scene, &x, &eval[..n1]);
-        let mut s = (head + partial_sum(self.model, self.scene, &x, &eval[n1..])) / n as f64;
+        let mut head = partial_sum(self.model, self.scene, &x, &eval[..n1], self.scoring);
+        let mut s =
+            (head + partial_sum(self.model, self.scene, &x, &eval[n1..], self.scoring)) / n as f64;
         let mut best = ChainResult { pose: x, score: s };
         let (t0, t1) = p.temperature;
         let ((pt0, pt1), (pr0, pr1)) = (p.local_position, p.local_orientation);
         for step in 0..p.steps {
             let f = step as f64 / p.steps as f64;
-            let temp = if f < p.anneal_fraction && p.anneal_fraction > 0.0 { t0 * (t1 / t0).powf(f / p.anneal_fraction) } else { t1 };
+            let temp = if f < p.anneal_fraction && p.anneal_fraction > 0.0 {
+                t0 * (t1 / t0).powf(f / p.anneal_fraction)
+            } else {
+                t1
+            };
             let y = if rng.uniform() < p.independent_fraction {
                 self.independent(&mut rng, &mut nbrs)
             } else {
-                self.local(&x, pt0 * (pt1 / pt0).powf(f), pr0 * (pr1 / pr0).powf(f), &mut rng)
+                self.local(
+                    &x,
+                    pt0 * (pt1 / pt0).powf(f),
+                    pr0 * (pr1 / pr0).powf(f),
+                    &mut rng,
+                )
             };
             // Stage 1 (screen): the first n₁ particles' mean, Metropolis on it.
             let (head_y, log_screen) = if n1 > 0 {
-                let h = partial_sum(self.model, self.scene, &y, &eval[..n1]);
+                let h = partial_sum(self.model, self.scene, &y, &eval[..n1], self.scoring);
                 let lr = (h.ln() - head.ln()) / temp;
                 if h <= 0.0 || rng.uniform_open0().ln() > lr.min(0.0) {
                     continue;
@@ -377,7 +426,8 @@ impl<'a> Context<'a> {
                 (0.0, 0.0)
             };
             // Stage 2: the full score, with the screen's ratio divided out (delayed acceptance).
-            let sy = (head_y + partial_sum(self.model, self.scene, &y, &eval[n1..])) / n as f64;
+            let sy = (head_y + partial_sum(self.model, self.scene, &y, &eval[n1..], self.scoring))
+                / n as f64;
             let lr = (sy.ln() - s.ln()) / temp - log_screen.min(0.0);
             if sy > 0.0 && (s <= 0.0 || rng.uniform_open0().ln() <= lr.min(0.0)) {
                 x = y;
@@ -391,8 +441,13 @@ impl<'a> Context<'a> {
         // Greedy refinement: local moves with shrinking bandwidths, kept only when better.
         for step in 0..p.refine_steps {
             let f = step as f64 / p.refine_steps as f64;
-            let y = self.local(&best.pose, pt1 * (0.2f64).powf(f), pr1 * (0.2f64).powf(f), &mut rng);
-            let sy = score(self.model, self.scene, &y, eval);
+            let y = self.local(
+                &best.pose,
+                pt1 * (0.2f64).powf(f),
+                pr1 * (0.2f64).powf(f),
+                &mut rng,
+            );
+            let sy = score(self.model, self.scene, &y, eval, self.scoring);
             if sy > best.score {
                 best = ChainResult { pose: y, score: sy };
             }
@@ -417,11 +472,17 @@ pub fn diameter(model: &R3S2Density) -> f64 {
 
 /// Run the search: chains in parallel (deterministic for a seed whatever the thread count), each
 /// chain's best re-scored on every model particle, best first.
-pub fn estimate_pose(model: &R3S2Density, scene: &R3S2Density, params: &PoseSearch) -> crate::Result<PoseEstimate> {
+pub fn estimate_pose(
+    model: &R3S2Density,
+    scene: &R3S2Density,
+    params: &PoseSearch,
+) -> crate::Result<PoseEstimate> {
     params.validate()?;
     let diam = diameter(model);
     if !(diam > 0.0) {
-        return Err(crate::invalid!("the model's particles all lie at one point: its pose is undefined"));
+        return Err(crate::invalid!(
+            "the model's particles all lie at one point: its pose is undefined"
+        ));
     }
     let ctx = Context::new(model, scene, params, diam);
     let all: Vec<u32> = (0..model.len() as u32).collect();
@@ -430,7 +491,10 @@ pub fn estimate_pose(model: &R3S2Density, scene: &R3S2Density, params: &PoseSear
             .into_par_iter()
             .map(|c| {
                 let r = ctx.run_chain(c);
-                ChainResult { pose: r.pose, score: score(model, scene, &r.pose, &all) }
+                ChainResult {
+                    pose: r.pose,
+                    score: score(model, scene, &r.pose, &all, ctx.scoring),
+                }
             })
             .collect()
     });
@@ -443,28 +507,6 @@ mod tests {
     use super::*;
     use crate::kernel::{Kernel, KernelKind};
 
-    #[test]
-    fn shepperd_round_trip() {
-        let q = rotation::normalize4(&[0.1, -0.7, 0.3, 0.6]);
-        let back = quat_from_rotation_matrix(&rotation::to_matrix(&q));
-        assert!(rotation::rotation_distance(&q, &back) < 1e-9);
-    }
-
-    #[test]
-    fn pair_frames_align_a_moved_pair() {
-        let x = Pose { t: [0.1, 0.2, -0.3], q: rotation::normalize4(&[0.3, 0.5, -0.2, 0.8]) };
-        let (p1, n1, p2) = ([0.0, 0.0, 0.0], rotation::normalize3(&[0.2, 0.3, 0.9]), [0.05, 0.01, 0.02]);
-        let fm = pair_frame(&p1, &n1, &p2).unwrap();
-        let fs = pair_frame(&x.apply(&p1), &rotation::rotate(&x.q, &n1), &x.apply(&p2)).unwrap();
-        let mut r = [[0.0; 3]; 3];
-        for row in 0..3 {
-            for col in 0..3 {
-                r[row][col] = (0..3).map(|k| fs[row][k] * fm[col][k]).sum();
-            }
-        }
-        assert!(rotation::rotation_distance(&quat_from_rotation_matrix(&r), &x.q) < 1e-9);
-    }
-
     /// A sphere-with-a-bump model found in a scene made of the moved model plus clutter.
     #[test]
     fn recovers_a_known_pose() {
@@ -473,18 +515,29 @@ mod tests {
         for _ in 0..600 {
             // An elongated, asymmetric blob: ellipsoid surface with axes 6, 3, 2 cm.
             let v = rotation::normalize3(&[rng.normal(), rng.normal(), rng.normal()]);
-            let p = [0.06 * v[0], 0.03 * v[1], 0.02 * v[2] + if v[0] > 0.5 { 0.02 } else { 0.0 }];
+            let p = [
+                0.06 * v[0],
+                0.03 * v[1],
+                0.02 * v[2] + if v[0] > 0.5 { 0.02 } else { 0.0 },
+            ];
             let n = rotation::normalize3(&[v[0] / 0.06, v[1] / 0.03, v[2] / 0.02]);
             rows.extend(p);
             rows.extend(n);
         }
         let k = Kernel::<Direction>::new(KernelKind::Gaussian, 0.004, 0.3, 4.0).unwrap();
         let model = R3S2Density::from_rows(&rows, None, k).unwrap();
-        let truth = Pose { t: [0.3, -0.1, 0.05], q: rotation::normalize4(&[0.8, 0.2, -0.4, 0.3]) };
+        let truth = Pose {
+            t: [0.3, -0.1, 0.05],
+            q: rotation::normalize4(&[0.8, 0.2, -0.4, 0.3]),
+        };
         let moved = model.transformed(&truth);
         let mut srows = moved.rows();
         for _ in 0..600 {
-            srows.extend([0.3 + 0.3 * (rng.uniform() - 0.5), -0.1 + 0.3 * (rng.uniform() - 0.5), 0.0]);
+            srows.extend([
+                0.3 + 0.3 * (rng.uniform() - 0.5),
+                -0.1 + 0.3 * (rng.uniform() - 0.5),
+                0.0,
+            ]);
             srows.extend([0.0, 0.0, 1.0]);
         }
         let scene = R3S2Density::from_rows(&srows, None, k).unwrap();

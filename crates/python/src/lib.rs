@@ -219,7 +219,10 @@ density_class!(SE3DensityCore, "SE3Density", core::Quaternion);
 density_class!(R3S2DensityCore, "R3S2Density", core::Direction);
 
 fn points_of(a: &PyReadonlyArray2<'_, f64>, what: &str) -> PyResult<Vec<[f64; 3]>> {
-    Ok(rows_of(a, 3, what)?.chunks_exact(3).map(|r| [r[0], r[1], r[2]]).collect())
+    Ok(rows_of(a, 3, what)?
+        .chunks_exact(3)
+        .map(|r| [r[0], r[1], r[2]])
+        .collect())
 }
 
 /// Normals (axial) and curvature of points (n, 3) by PCA of their k nearest neighbours.
@@ -230,16 +233,24 @@ fn estimate_normals<'py>(
     k: usize,
 ) -> PyResult<(Bound<'py, PyArray2<f64>>, Bound<'py, PyArray1<f64>>)> {
     let pts = points_of(&points, "points")?;
-    let (normals, curv) = py.detach(|| core::normals::estimate_normals(&pts, k)).map_err(value_error)?;
+    let (normals, curv) = py
+        .detach(|| core::normals::estimate_normals(&pts, k))
+        .map_err(value_error)?;
     let flat: Vec<f64> = normals.iter().flatten().copied().collect();
     Ok((to_2d(py, flat, 3), PyArray1::from_vec(py, curv)))
 }
 
 /// Voxel cell label of each point (n,) and the number of cells.
 #[pyfunction]
-fn voxel_labels<'py>(py: Python<'py>, points: PyReadonlyArray2<'py, f64>, voxel: f64) -> PyResult<(Bound<'py, PyArray1<u32>>, usize)> {
+fn voxel_labels<'py>(
+    py: Python<'py>,
+    points: PyReadonlyArray2<'py, f64>,
+    voxel: f64,
+) -> PyResult<(Bound<'py, PyArray1<u32>>, usize)> {
     let pts = points_of(&points, "points")?;
-    let (labels, n) = py.detach(|| core::normals::voxel_labels(&pts, voxel)).map_err(value_error)?;
+    let (labels, n) = py
+        .detach(|| core::normals::voxel_labels(&pts, voxel))
+        .map_err(value_error)?;
     Ok((PyArray1::from_vec(py, labels), n))
 }
 
@@ -248,7 +259,7 @@ fn voxel_labels<'py>(py: Python<'py>, points: PyReadonlyArray2<'py, f64>, voxel:
 #[pyfunction]
 #[pyo3(signature = (model, scene, *, preset, seed, chains=None, steps=None, model_points=None, screen_points=None,
                     independent_fraction=None, temperature=None, anneal_fraction=None, local_position=None,
-                    local_orientation=None, proposals=None, refine_steps=None))]
+                    local_orientation=None, proposals=None, refine_steps=None, saturation=None))]
 #[allow(clippy::too_many_arguments)]
 fn estimate_pose<'py>(
     py: Python<'py>,
@@ -267,6 +278,7 @@ fn estimate_pose<'py>(
     local_orientation: Option<(f64, f64)>,
     proposals: Option<&str>,
     refine_steps: Option<usize>,
+    saturation: Option<f64>,
 ) -> PyResult<(Bound<'py, PyArray2<f64>>, Bound<'py, PyArray1<f64>>)> {
     use core::pose::{PoseSearch, Proposals};
     let (m, s) = (&model.inner, &scene.inner);
@@ -275,45 +287,91 @@ fn estimate_pose<'py>(
     let mut p = match preset {
         "reference" => PoseSearch::reference(m.len(), diam, bw, seed),
         "fast" => PoseSearch::fast(m.len(), diam, bw, seed),
-        other => return Err(PyValueError::new_err(format!("method must be \"fast\" or \"reference\", got {other:?}"))),
+        other => {
+            return Err(PyValueError::new_err(format!(
+                "method must be \"fast\" or \"reference\", got {other:?}"
+            )))
+        }
     };
-    if let Some(v) = chains { p.chains = v; }
-    if let Some(v) = steps { p.steps = v; }
-    if let Some(v) = model_points { p.model_points = v; }
-    if let Some(v) = screen_points { p.screen_points = v; }
-    if let Some(v) = independent_fraction { p.independent_fraction = v; }
-    if let Some(v) = temperature { p.temperature = v; }
-    if let Some(v) = anneal_fraction { p.anneal_fraction = v; }
-    if let Some(v) = local_position { p.local_position = v; }
-    if let Some(v) = local_orientation { p.local_orientation = v; }
-    if let Some(v) = refine_steps { p.refine_steps = v; }
+    if let Some(v) = chains {
+        p.chains = v;
+    }
+    if let Some(v) = steps {
+        p.steps = v;
+    }
+    if let Some(v) = model_points {
+        p.model_points = v;
+    }
+    if let Some(v) = screen_points {
+        p.screen_points = v;
+    }
+    if let Some(v) = independent_fraction {
+        p.independent_fraction = v;
+    }
+    if let Some(v) = temperature {
+        p.temperature = v;
+    }
+    if let Some(v) = anneal_fraction {
+        p.anneal_fraction = v;
+    }
+    if let Some(v) = local_position {
+        p.local_position = v;
+    }
+    if let Some(v) = local_orientation {
+        p.local_orientation = v;
+    }
+    if let Some(v) = refine_steps {
+        p.refine_steps = v;
+    }
+    if let Some(v) = saturation {
+        p.saturation = v;
+    }
     if let Some(v) = proposals {
         p.proposals = match v {
             "single_point" => Proposals::SinglePoint,
             "point_pairs" => Proposals::PointPairs,
-            other => return Err(PyValueError::new_err(format!("proposals must be \"single_point\" or \"point_pairs\", got {other:?}"))),
+            other => {
+                return Err(PyValueError::new_err(format!(
+                    "proposals must be \"single_point\" or \"point_pairs\", got {other:?}"
+                )))
+            }
         };
     }
-    let est = py.detach(|| core::pose::estimate_pose(m, s, &p)).map_err(value_error)?;
+    let est = py
+        .detach(|| core::pose::estimate_pose(m, s, &p))
+        .map_err(value_error)?;
     let poses: Vec<f64> = est.chains.iter().flat_map(|c| c.pose.to_array()).collect();
     let scores: Vec<f64> = est.chains.iter().map(|c| c.score).collect();
     Ok((to_2d(py, poses, 7), PyArray1::from_vec(py, scores)))
 }
 
-/// Pose scores (mean unnormalised scene density at the moved model particles) of poses (m, 7).
+/// Pose scores of poses (m, 7): mean scene density at the moved model particles
+/// (`saturation = 0`), or the supported fraction of model particles (`saturation > 0`).
 #[pyfunction]
 fn pose_scores<'py>(
     py: Python<'py>,
     model: &R3S2DensityCore,
     scene: &R3S2DensityCore,
     poses: PyReadonlyArray2<'py, f64>,
+    saturation: f64,
 ) -> PyResult<Bound<'py, PyArray1<f64>>> {
+    if !(saturation.is_finite() && saturation >= 0.0) {
+        return Err(PyValueError::new_err(format!(
+            "saturation must be >= 0, got {saturation}"
+        )));
+    }
     let poses = poses_of(&poses, "poses")?;
     let (m, s) = (&model.inner, &scene.inner);
     let all: Vec<u32> = (0..m.len() as u32).collect();
     let out: Vec<f64> = py.detach(|| {
         use rayon::prelude::*;
-        core::parallel::install(|| poses.par_iter().map(|x| core::pose::score(m, s, x, &all)).collect())
+        let scoring = core::pose::Scoring::robust(s, saturation);
+        core::parallel::install(|| {
+            poses
+                .par_iter()
+                .map(|x| core::pose::score(m, s, x, &all, scoring))
+                .collect()
+        })
     });
     Ok(PyArray1::from_vec(py, out))
 }
