@@ -5,15 +5,19 @@ models of ``shared/data/scans`` (the UWA parasaurolophus scaled to 50 %, a box t
 PCL milk carton) and procedural primitives, seen by a virtual Kinect
 (:func:`graspdens.scenes.make_benchmark_scenes`), in the settings "moderate" (occlusion
 0.55–0.70) and "hard" (0.60–0.90, with an occluder), occlusion levels stratified over the
-range; plus the real PCL scan ``bun0.pcd`` (ground truth: identity).
+range; plus real scans (``pose_real.py``: bun0 with ground truth, and three Nuklei/PCL scenes
+judged by inlier fraction and a picture in ``--pictures``).
 
 Metrics (``pose_metrics.py``): ADD, ADI, rotation and translation errors; success if
 ADD < 0.1 × diameter; strict success if rotation < 5° and translation < 0.05 × diameter.
 
     python benches/bench_pose.py --scenes 10 --out benches/results/pose.json
+    python benches/bench_pose.py --scenes 40 --methods graspdens-fast open3d-fpfh-ransac-icp
 
-Methods: ``pose_peers.PEERS`` and graspdens (``run_graspdens`` below: the one place where
-graspdens' own estimator is called). A method that is not available is reported and skipped.
+Methods: graspdens' "fast" and "reference" presets (``_graspdens`` below: the one place where
+graspdens' estimator is called) and ``pose_peers.PEERS``. The reference preset takes ≈ 20 s a
+scene on 2 cores, the others ≈ 1 s: the default run (10 + 10 scenes, 4 real scans, three
+methods) takes about 10 minutes. A method that is not available is reported and skipped.
 """
 
 from __future__ import annotations
@@ -21,6 +25,7 @@ from __future__ import annotations
 import argparse
 import itertools
 import json
+import pickle
 import platform
 import sys
 import time
@@ -35,9 +40,10 @@ from graspdens.conventions import matrix_from_pose
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # the sibling modules below
 from pose_metrics import evaluate  # noqa: E402
 from pose_peers import PEERS  # noqa: E402
+from pose_real import inlier_fraction, real_cases  # noqa: E402
 
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
-MODEL_POINTS = 5000
+MODEL_POINTS = 20000  # area-uniform model samples given to every method (≈ 2 800 voxels)
 OCCLUSION_BINS = np.round(np.arange(0.55, 0.951, 0.05), 2)
 
 
@@ -46,42 +52,32 @@ class MethodUnavailable(RuntimeError):
 
 
 # ----------------------------------------------------------------------------- graspdens method
-# >>> GRASPDENS PLUG-IN POINT: the lead completes this once `gd.estimate_pose` exists. <<<
-def run_graspdens(model_points, model_normals, scene_points, viewpoint, *, diameter, seed):
-    """graspdens' pose estimate (SPEC §4): annealed MCMC on the model/scene cross-correlation.
 
-    Same contract as the peers: returns (4 × 4 model → scene transform, seconds). Raises
-    MethodUnavailable until the API it needs exists, so the benchmark runs without it.
+def _graspdens(method):
+    """graspdens' estimator (SPEC §4) with the package's own visual models, as a peer method.
+
+    Both clouds become surface models on one voxel grid (``graspdens.visual`` defaults:
+    voxel = diameter / 40, σ_t = 1 voxel, σ_r = 0.3 rad); scene normals by k-NN PCA oriented
+    towards the sensor. The time covers both models and the search, like the peers'.
     """
-    try:
-        import graspdens as gd
-    except ImportError as exc:
-        raise MethodUnavailable(f"graspdens does not import: {exc}") from None
-    if not hasattr(gd, "estimate_pose"):
-        raise MethodUnavailable("graspdens.estimate_pose is not implemented yet")
-    t0 = time.perf_counter()
-    # TODO(lead): build both visual models with the package's own constructors (scene normals
-    # by the core's local PCA, axial; bandwidths as SPEC §4 / Nuklei defaults). Placeholder:
-    sigma_t, sigma_r = 0.02 * diameter, 0.3
-    model = gd.R3S2Density(np.hstack([model_points, model_normals]),
-                           position_bandwidth=sigma_t, orientation_bandwidth=sigma_r)
-    scene = gd.R3S2Density(np.hstack([scene_points, _scene_normals(gd, scene_points, viewpoint)]),
-                           position_bandwidth=sigma_t, orientation_bandwidth=sigma_r)
-    est = gd.estimate_pose(model, scene, seed=seed)
-    elapsed = time.perf_counter() - t0
-    return matrix_from_pose(est.pose), elapsed
+    def run(model_points, model_normals, scene_points, viewpoint, *, diameter, seed):
+        try:
+            from graspdens import visual
+            from graspdens.pose import estimate_pose
+        except ImportError as exc:
+            raise MethodUnavailable(f"graspdens does not import: {exc}") from None
+        t0 = time.perf_counter()
+        voxel = visual.default_voxel(diameter)
+        model = visual.surface_model(model_points, model_normals, voxel=voxel)
+        scene = visual.scene_model(scene_points, voxel=voxel, viewpoint=viewpoint)
+        est = estimate_pose(model, scene, seed=seed, method=method)
+        return matrix_from_pose(est.pose), time.perf_counter() - t0
+
+    run.__name__ = f"graspdens_{method}"
+    return run
 
 
-def _scene_normals(gd, points, viewpoint):
-    """TODO(lead): the core's normal estimation; its Python name is not settled yet."""
-    for name in ("estimate_normals",):
-        if hasattr(gd, name):
-            return getattr(gd, name)(points, viewpoint=viewpoint)
-    raise MethodUnavailable("graspdens has no normal estimation for scene clouds yet")
-# <<< end of the graspdens plug-in point >>>
-
-
-METHODS = {**PEERS, "graspdens": run_graspdens}
+METHODS = {"graspdens-fast": _graspdens("fast"), "graspdens-reference": _graspdens("reference"), **PEERS}
 
 
 # ----------------------------------------------------------------------------- scenes
@@ -110,20 +106,14 @@ def benchmark_cases(bunny, clutter, per_setting, seed):
     cases, seconds = [], {}
     for setting in scenes.SETTINGS:
         t0 = time.perf_counter()
-        made = scenes.make_benchmark_scenes(bunny, setting, per_setting, seed=seed, clutter=clutter)
+        made = scenes.make_benchmark_scenes(bunny, setting, per_setting, seed=seed, clutter=clutter,
+                                            max_tries=400)
         dt = seconds[setting] = (time.perf_counter() - t0) / max(per_setting, 1)
         print(f"[scenes] {setting}: {per_setting} scenes, {dt:.2f} s each", flush=True)
         for s in made:
             cases.append({"setting": setting, "index": s.info["index"], "points": s.points,
                           "viewpoint": s.camera_pose[:3], "gt": matrix_from_pose(s.pose_gt),
                           "occlusion": s.occlusion, "n_target": int((s.labels == 0).sum())})
-    bun0 = DATA / "scans" / "bun0.pcd"
-    if bun0.exists():
-        pc = gio.read_pcd(bun0)
-        # The PCL scan was taken from the +z side of the bunny frame (its normals face +z).
-        cases.append({"setting": "real-bun0", "index": 0, "points": pc.points,
-                      "viewpoint": np.array([0.0, 0.0, 1.0]), "gt": np.eye(4), "occlusion": None,
-                      "n_target": len(pc)})
     return cases, seconds
 
 
@@ -172,12 +162,27 @@ def print_table(summary):
               f"{fmt(s['mean_time_s']):>7}")
 
 
+def print_real(records):
+    print(f"\n{'real scan':<12} {'method':<24} {'inliers':>8} {'ADD mm':>8} {'time s':>7}")
+    for r in records:
+        add = "—" if r.get("add") is None else f"{r['add'] * 1e3:.1f}"
+        inl = "—" if r.get("inliers") is None else f"{r['inliers']:.0%}"
+        print(f"{r['setting']:<12} {r['method']:<24} {inl:>8} {add:>8} {r['time_s']:>7.2f}")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--scenes", type=int, default=10, help="scenes per synthetic setting")
+    ap.add_argument("--scenes", type=int, default=10, help="scenes per synthetic setting (0: none)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--methods", nargs="*", default=list(METHODS), choices=list(METHODS))
+    ap.add_argument("--no-real", action="store_true", help="skip the real-scan cases")
+    ap.add_argument("--remove-plane", action="store_true",
+                    help="drop the table plane (RANSAC, graspdens.visual.segment_plane) from the "
+                         "synthetic scenes before every method, as a tabletop pipeline would")
+    ap.add_argument("--cache", type=Path, help="pickle of the synthetic scenes: read if present, else written")
     ap.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "results" / "pose.json")
+    ap.add_argument("--pictures", type=Path, default=Path("out/bench/pose"),
+                    help="directory of the real-scan overlay PNGs")
     args = ap.parse_args(argv)
     if not DATA.exists():
         sys.exit(f"benchmark data not found at {DATA.resolve()} (the project's shared/data)")
@@ -185,17 +190,33 @@ def main(argv=None):
     bunny, clutter = load_assets()
     diameter = scenes.mesh_diameter(bunny)
     model_pts, model_nrm = model_cloud(bunny, args.seed)
-    cases, scene_seconds = benchmark_cases(bunny, clutter, args.scenes, args.seed)
+    cases, scene_seconds = [], {}
+    if args.cache and args.cache.exists():
+        with args.cache.open("rb") as f:
+            cases, scene_seconds = pickle.load(f)
+        cases = _subsample(cases, args.scenes)
+        print(f"[scenes] {len(cases)} scenes from {args.cache}", flush=True)
+    elif args.scenes:
+        cases, scene_seconds = benchmark_cases(bunny, clutter, args.scenes, args.seed)
+        if args.cache:
+            with args.cache.open("wb") as f:
+                pickle.dump((cases, scene_seconds), f)
+    if args.remove_plane:
+        cases = [_without_plane(c, diameter) for c in cases]
+    if not args.no_real:
+        cases += real_cases(DATA, bunny, model_pts, model_nrm)
 
     records, skipped = [], {}
     for name in args.methods:
         for case in cases:
+            m_pts, m_nrm = case.get("model_pts", model_pts), case.get("model_nrm", model_nrm)
+            diam = case.get("diameter", diameter)
             rec = {"method": name, "setting": case["setting"], "index": case["index"],
                    "occlusion": case["occlusion"], "n_scene": len(case["points"]),
                    "n_target": case["n_target"]}
             try:
-                est, dt = METHODS[name](model_pts, model_nrm, case["points"], case["viewpoint"],
-                                        diameter=diameter, seed=args.seed + case["index"])
+                est, dt = METHODS[name](m_pts, m_nrm, case["points"], case["viewpoint"],
+                                        diameter=diam, seed=args.seed + case["index"])
             except MethodUnavailable as exc:
                 skipped[name] = str(exc)
                 print(f"[skip] {name}: {exc}", flush=True)
@@ -206,24 +227,63 @@ def main(argv=None):
                 records.append(rec)
                 print(f"[{name}] {case['setting']} #{case['index']} ERROR {rec['error']}", flush=True)
                 continue
-            rec.update(evaluate(est, case["gt"], model_pts, diameter), time_s=dt,
-                       pose=np.asarray(est).tolist())
+            rec.update(time_s=dt, pose=np.asarray(est).tolist())
+            if case["gt"] is not None:
+                rec.update(evaluate(est, case["gt"], m_pts, diam))
+            if case["setting"].startswith("real-"):
+                rec["inliers"] = inlier_fraction(est, m_pts, case["points"], 1.5 * diam / 40)
+                _picture(args.pictures / f"{case['setting']}_{name}.png", case["points"],
+                         m_pts @ est[:3, :3].T + est[:3, 3],
+                         f"{case['setting']} / {name}: inliers {rec['inliers']:.0%}, {dt:.2f} s")
             records.append(rec)
             occ = "real" if case["occlusion"] is None else f"{case['occlusion']:.2f}"
-            print(f"[{name}] {case['setting']} #{case['index']} occ={occ} ADD={rec['add'] * 1e3:.1f} mm "
-                  f"rot={rec['rot_err_deg']:.1f}° {'OK' if rec['success'] else '--'} {dt:.2f} s",
+            add = "—" if "add" not in rec else f"{rec['add'] * 1e3:.1f} mm"
+            ok = {True: "OK", False: "--"}.get(rec.get("success"), "")
+            print(f"[{name}] {case['setting']} #{case['index']} occ={occ} ADD={add} {ok} {dt:.2f} s",
                   flush=True)
 
-    summary = summarise(records)
+    synthetic = [r for r in records if not r["setting"].startswith("real-")]
+    real = [r for r in records if r["setting"].startswith("real-")]
+    summary = summarise(synthetic)
     print()
     print_table(summary)
+    if real:
+        print_real(real)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     meta = {"date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "seed": args.seed,
-            "scenes_per_setting": args.scenes, "diameter": diameter, "model_points": MODEL_POINTS,
+            "scenes_per_setting": args.scenes, "remove_plane": args.remove_plane, "diameter": diameter, "model_points": MODEL_POINTS,
             "scene_generation_s": scene_seconds, "python": platform.python_version(),
             "machine": platform.machine(), "skipped": skipped}
     args.out.write_text(json.dumps({"meta": meta, "summary": summary, "records": records}, indent=1))
     print(f"\nwrote {args.out}")
+
+
+def _subsample(cases, per_setting):
+    """``per_setting`` scenes of each setting, evenly spread over the cached (stratified) ones,
+    so that a subset still spans the occlusion range."""
+    out = []
+    for setting in scenes.SETTINGS:
+        mine = sorted((c for c in cases if c["setting"] == setting), key=lambda c: c["index"])
+        if per_setting >= len(mine):
+            out += mine
+            continue
+        picks = np.unique(np.round((np.arange(per_setting) + 0.5) * len(mine) / per_setting - 0.5).astype(int))
+        out += [mine[i] for i in picks]
+    return out
+
+
+def _without_plane(case, diameter):
+    """The case with its dominant plane's points removed (threshold: half the default voxel)."""
+    from graspdens import visual
+
+    keep = ~visual.segment_plane(case["points"], visual.default_voxel(diameter) / 2, seed=case["index"])[2]
+    return {**case, "points": case["points"][keep]}
+
+
+def _picture(path, scene_points, posed_model, title):
+    from graspdens._overlay import save_overlay
+
+    save_overlay(path, scene_points, posed_model, title)
 
 
 if __name__ == "__main__":

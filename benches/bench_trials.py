@@ -17,18 +17,24 @@ give the same success label.
 
 from __future__ import annotations
 
-import argparse
-import json
 import os
-import platform
-import time
-from collections import Counter
-from pathlib import Path
 
-import numpy as np
+# One BLAS thread, as the worker processes use (graspdens.grasp.parallel): a trial's linear
+# algebra is tiny and BLAS threads only compete with the other workers. Set before numpy loads.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
 
-from graspdens.grasp import GraspSimulator
-from graspdens.grasp.simulator import REASONS
+import argparse  # noqa: E402
+import json  # noqa: E402
+import platform  # noqa: E402
+import time  # noqa: E402
+from collections import Counter  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from graspdens.grasp import GraspSimulator  # noqa: E402
+from graspdens.grasp.simulator import REASONS  # noqa: E402
 
 
 def thesis_like_poses(sim, n, seed=0):
@@ -136,7 +142,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--n", type=int, default=4000, help="trials per measurement")
     ap.add_argument("--naive-n", type=int, default=400, help="trials for the naive baseline")
-    ap.add_argument("--object", default="mug")
+    ap.add_argument("--object", default="mug",
+                    help="goblet, mug, teapot, wine_glass or a mesh path")
     ap.add_argument("--json", type=Path, help="write the results here")
     args = ap.parse_args(argv)
 
@@ -144,10 +151,13 @@ def main(argv=None) -> int:
     poses = thesis_like_poses(sim, args.n, seed=0)
     sim.trial(poses[0])                                   # warm caches
     sim.stats.reset()
+    cpu0 = time.process_time()
     serial, t1 = timed(lambda: sim.trials(poses, workers=1, progress=False))
+    cpu1 = time.process_time() - cpu0     # robust to other load on the machine
     st = sim.stats
     breakdown = {k: v / st.trials for k, v in st.seconds.items()}
     queries = st.queries / st.trials
+    capped = st.capped
 
     par, t2 = timed(lambda: sim.trials(poses, workers=2, progress=False))
     assert [r.epsilon for r in par] == [r.epsilon for r in serial], "executors disagree"
@@ -167,13 +177,17 @@ def main(argv=None) -> int:
     result = {
         "object": args.object, "trials": args.n, "cpus": os.cpu_count(),
         "python": platform.python_version(),
+        "blas_threads": os.environ["OPENBLAS_NUM_THREADS"],
         "trials_per_s": {"1_worker": rate1, "2_workers": rate2,
                          "2_workers_excluding_pool_startup": rate2_steady,
-                         "naive_fixed_step_1_worker": rate_n},
+                         "naive_fixed_step_1_worker": rate_n,
+                         "1_worker_per_cpu_second": args.n / cpu1},
+        "load_average_1min": os.getloadavg()[0],
         "pool_startup_s": t_start,
         "ratios": {"2_workers_vs_1": rate2 / rate1, "1_worker_vs_naive": rate1 / rate_n,
                    "2_workers_vs_naive": rate2 / rate_n},
         "seconds_per_trial": breakdown, "queries_per_trial": queries,
+        "closings_stopped_by_query_cap": capped,
         "naive_seconds_per_trial": naive_breakdown,
         "naive_queries_per_trial": naive.stats.queries / m,
         "naive_success_label_agreement": float(agree),
@@ -181,10 +195,12 @@ def main(argv=None) -> int:
         "success_rate": outcomes.get("success", 0) / args.n,
     }
 
-    print(f"grasp trials on the {args.object}: {args.n} thesis-like poses, {os.cpu_count()} CPUs")
+    print(f"grasp trials on the {args.object}: {args.n} thesis-like poses, {os.cpu_count()} CPUs, "
+          f"load average {os.getloadavg()[0]:.1f}")
     print(f"{'configuration':38s} {'trials/s':>10s} {'ratio':>8s}")
     print(f"{'naive fixed-step, 1 worker':38s} {rate_n:10.1f} {1.0:8.2f}")
     print(f"{'conservative advancement, 1 worker':38s} {rate1:10.1f} {rate1 / rate_n:8.2f}")
+    print(f"{'  (per CPU-second of that process)':38s} {args.n / cpu1:10.1f} {args.n / cpu1 / rate_n:8.2f}")
     print(f"{'conservative advancement, 2 workers':38s} {rate2:10.1f} {rate2 / rate_n:8.2f}")
     print(f"{'  (excluding {:.1f} s pool start-up)'.format(t_start):38s} {rate2_steady:10.1f} "
           f"{rate2_steady / rate_n:8.2f}")
@@ -193,7 +209,8 @@ def main(argv=None) -> int:
     for k, v in breakdown.items():
         print(f"{k:12s} {v * 1e6:10.0f} {v / total:7.1%} {naive_breakdown[k] * 1e6:10.0f}")
     print(f"{'queries':12s} {queries:10.1f} {'':7s} {naive.stats.queries / m:10.1f}")
-    print(f"\noutcomes: {dict(outcomes)}; naive/fast success labels agree on {agree:.1%}")
+    print(f"\noutcomes: {dict(outcomes)}; naive/fast success labels agree on {agree:.1%}; "
+          f"closings stopped by the query cap: {capped}")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(result, indent=1) + "\n")

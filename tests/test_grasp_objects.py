@@ -68,6 +68,7 @@ def test_convex_parts_are_modest_and_follow_the_surface(builtin):
 
 @pytest.mark.parametrize("name, point, rays", [
     ("mug", [0, 0, 0.06], [[0, 0, 1]]),             # inside the cup: open towards +z
+    ("mug", [0.052, 0, 0.053], [[0, 1, 0], [0, -1, 0]]),   # the handle's hole
     ("goblet", [0, 0, 0.09], [[0, 0, 1]]),
     ("wine_glass", [0, 0, 0.09], [[0, 0, 1]]),
     ("teapot", [-0.075, 0, 0.045], [[0, 1, 0], [0, -1, 0]]),   # the handle's hole

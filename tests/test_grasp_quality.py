@@ -218,3 +218,18 @@ def test_bad_input(kwargs, exc, match):
     args.update(kwargs)
     with pytest.raises(exc, match=match):
         ferrari_canny(args.pop("points"), args.pop("normals"), **args)
+
+
+def test_epa_depth_matches_full_hull():
+    # The expanding polytope builds only facets near the origin; it must find the same
+    # nearest facet as qhull's complete hull.
+    from scipy.spatial import ConvexHull
+
+    from graspdens.grasp.hull import depth, nearest_point
+    rng = np.random.default_rng(3)
+    for m in (12, 30, 60, 120):
+        P = rng.normal(size=(m, 6)) + rng.normal(size=6) * 0.2
+        x, simplex = nearest_point(P)
+        assert np.linalg.norm(x) < 1e-9            # origin inside
+        ref = float(np.min(-ConvexHull(P).equations[:, -1]))
+        assert abs(depth(P, simplex) - ref) <= 1e-9

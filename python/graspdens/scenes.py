@@ -444,6 +444,9 @@ def _render(caster, cam, intrinsics, noise, n_points, rng):
     return points, nrm, labels[hit].astype(np.int32), pixels
 
 
+_REDRAWS = 5  # object sets tried per benchmark scene before giving up
+
+
 def make_benchmark_scenes(target_mesh, setting: str, count: int, *, seed: int = 0,
                           clutter: Sequence | None = None, **kwargs) -> list[Scene]:
     """``count`` scenes of a named :data:`SETTINGS` entry, scene ``i`` seeded by (seed, i).
@@ -457,11 +460,19 @@ def make_benchmark_scenes(target_mesh, setting: str, count: int, *, seed: int = 
     lo, hi = params["occlusion_range"]
     scenes = []
     for i in range(count):
-        child = np.random.SeedSequence([seed, i])
         level = lo + (i + 0.5) / count * (hi - lo)
         tol = max(0.5 * (hi - lo) / count, 0.01)
-        s = make_cluttered_scene(target_mesh, clutter=clutter, seed=child, occlusion_target=level,
-                                 occlusion_tolerance=tol, **params)
+        # Some clutter draws (fixed per call) cannot reach a narrow occlusion window at all:
+        # redraw the objects with a derived seed rather than fail the whole benchmark.
+        for redraw in range(_REDRAWS):
+            child = np.random.SeedSequence([seed, i] + ([redraw] if redraw else []))
+            try:
+                s = make_cluttered_scene(target_mesh, clutter=clutter, seed=child, occlusion_target=level,
+                                         occlusion_tolerance=tol, **params)
+                break
+            except RuntimeError:
+                if redraw == _REDRAWS - 1:
+                    raise
         s.info.update(setting=setting, index=i, base_seed=seed)
         scenes.append(s)
     return scenes

@@ -23,6 +23,7 @@
 use crate::correlation::Alignment;
 use crate::density::{EvalMethod, R3S2Density};
 use crate::kdtree::KdTree;
+use crate::kernel::Kernel;
 use crate::manifold::{Direction, Orientation};
 use crate::parallel;
 use crate::ppf::{PpfModel, PpfParams};
@@ -64,6 +65,15 @@ pub struct PoseSearch {
     /// Robust scoring: each model particle contributes `min(s(x)/s_sat, 1)` with `s_sat` this
     /// fraction of the scene's median self-density (0: the plain cross-correlation).
     pub saturation: f64,
+    /// Coarse-to-fine: the first `coarse_fraction` of each chain scores against the scene with
+    /// bandwidths × `coarse_factor` (orientation × its square root); `coarse_factor ≤ 1`: off.
+    pub coarse_factor: f64,
+    pub coarse_fraction: f64,
+    /// Point-pair voting from `anchors` scene reference points (spread evenly over the scene)
+    /// makes hypotheses; the `pool_size` best-scoring ones start the chains and are the
+    /// independent proposals (0: votes from a random reference point at each proposal).
+    pub anchors: usize,
+    pub pool_size: usize,
     pub seed: u64,
 }
 
@@ -91,6 +101,10 @@ impl PoseSearch {
             proposals: Proposals::SinglePoint,
             refine_steps: 0,
             saturation: 0.0,
+            coarse_factor: 1.0,
+            coarse_fraction: 0.0,
+            anchors: 0,
+            pool_size: 0,
             seed,
         }
     }
@@ -100,13 +114,17 @@ impl PoseSearch {
     pub fn fast(model_len: usize, diameter: f64, scene_bandwidth: f64, seed: u64) -> PoseSearch {
         PoseSearch {
             chains: 8,
-            steps: 2000,
+            steps: 600,
             model_points: model_len.min(300),
             screen_points: 48,
-            independent_fraction: 0.6,
+            independent_fraction: 0.3,
             proposals: Proposals::PointPairs,
             refine_steps: 300,
             saturation: 0.5,
+            coarse_factor: 1.0,
+            coarse_fraction: 0.0,
+            anchors: 600,
+            pool_size: 64,
             ..PoseSearch::reference(model_len, diameter, scene_bandwidth, seed)
         }
     }
@@ -139,6 +157,13 @@ impl PoseSearch {
                     "{name} bandwidths must be positive, got ({a}, {b})"
                 ));
             }
+        }
+        if !(self.coarse_factor.is_finite() && self.coarse_factor > 0.0)
+            || !(0.0..=1.0).contains(&self.coarse_fraction)
+        {
+            return Err(crate::invalid!(
+                "coarse_factor must be > 0 and coarse_fraction in [0, 1]"
+            ));
         }
         if !(self.saturation.is_finite() && self.saturation >= 0.0) {
             return Err(crate::invalid!(
@@ -245,6 +270,16 @@ fn partial_sum(
         .sum()
 }
 
+/// Hypotheses kept from each reference point's vote: clutter partners add spurious votes, so the
+/// right cell is often second or third.
+const VOTES_PER_ANCHOR: usize = 3;
+/// Partners of a reference point in its vote (more partners: the right cell stands out more).
+const MAX_PARTNERS: usize = 200;
+
+/// Model particles ranking the point-pair hypotheses before the pool is chosen (fewer rank
+/// the true pose below clutter-fitting ones too often).
+const POOL_SCREEN_POINTS: usize = 120;
+
 /// Per-chain scratch buffers of the point-pair proposals.
 #[derive(Default)]
 struct Scratch {
@@ -252,6 +287,7 @@ struct Scratch {
     picked: Vec<u32>,
     partners: Vec<(Vec3, Vec3)>,
     votes: Vec<u16>,
+    touched: Vec<u32>,
 }
 
 /// Everything the chains share, built once per search.
@@ -259,10 +295,13 @@ struct Context<'a> {
     model: &'a R3S2Density,
     scene: &'a R3S2Density,
     params: &'a PoseSearch,
-    scoring: Scoring,
+    /// Scene densities scored against, coarse to fine, with their scoring (the last: the scene).
+    levels: Vec<(R3S2Density, Scoring)>,
     centroid: Vec3,
     scene_tree: KdTree,
     ppf: Option<PpfModel>,
+    /// Verified point-pair hypotheses, best first (empty: none made).
+    pool: Vec<Pose>,
 }
 
 impl<'a> Context<'a> {
@@ -278,10 +317,25 @@ impl<'a> Context<'a> {
             centroid = rotation::add3(&centroid, p);
         }
         let centroid = rotation::scale3(&centroid, 1.0 / mp.len() as f64);
+        let mut levels = Vec::new();
+        if params.coarse_factor > 1.0 {
+            let k = scene.kernel();
+            let coarse = Kernel::new(
+                k.kind,
+                k.sigma_t * params.coarse_factor,
+                (k.sigma_r * params.coarse_factor.sqrt()).min(std::f64::consts::PI),
+                k.cutoff,
+            )
+            .expect("bandwidths scaled from valid ones");
+            let blurred = scene.with_kernel(coarse);
+            let scoring = Scoring::robust(&blurred, params.saturation);
+            levels.push((blurred, scoring));
+        }
+        levels.push((scene.clone(), Scoring::robust(scene, params.saturation)));
         let ppf = (params.proposals == Proposals::PointPairs).then(|| {
-            // Deterministic subsets keep the table small: ≤ 150 references, ≤ 400 partners.
-            let refs: Vec<usize> = (0..mp.len()).step_by((mp.len() / 150).max(1)).collect();
-            let partners: Vec<usize> = (0..mp.len()).step_by((mp.len() / 400).max(1)).collect();
+            // Deterministic subsets keep the table small: ≤ 1500 references, ≤ 200 partners.
+            let refs: Vec<usize> = (0..mp.len()).step_by((mp.len() / 1500).max(1)).collect();
+            let partners: Vec<usize> = (0..mp.len()).step_by((mp.len() / 200).max(1)).collect();
             PpfModel::build(
                 mp,
                 model.orientations(),
@@ -294,10 +348,11 @@ impl<'a> Context<'a> {
             model,
             scene,
             params,
-            scoring: Scoring::robust(scene, params.saturation),
+            levels,
             centroid,
             scene_tree: KdTree::build(scene.positions()),
             ppf,
+            pool: Vec::new(),
         }
     }
 
@@ -316,29 +371,35 @@ impl<'a> Context<'a> {
         Direction::align(&(mp[i], mo[i]), &(sp[j], n), rng)
     }
 
-    /// Point-pair voting proposal from a random scene reference point; falls back to a single
-    /// point when nothing matches.
-    fn point_pair(&self, rng: &mut Rng, scratch: &mut Scratch) -> Pose {
-        let Some(ppf) = &self.ppf else {
-            return self.single_point(rng);
+    /// The `top` point-pair votes of scene reference point `a` (partners drawn with `rng`),
+    /// those with at least 3 votes.
+    fn vote_at(
+        &self,
+        a: usize,
+        top: usize,
+        rng: &mut Rng,
+        scratch: &mut Scratch,
+    ) -> Vec<(Pose, u16)> {
+        let Some(ppf) = self.ppf.as_ref() else {
+            return Vec::new();
         };
         let (sp, so) = (self.scene.positions(), self.scene.orientations());
-        let a = rng.below(sp.len());
         let pp = ppf.params();
         let (lo2, hi2) = (pp.min_distance.powi(2), pp.max_distance.powi(2));
         let order = self.scene_tree.order();
         scratch.near.clear();
         self.scene_tree.for_each_leaf_near(&sp[a], hi2, |s, e| {
             for &i in &order[s..e] {
-                let d2 = (0..3)
-                    .map(|k| (sp[i as usize][k] - sp[a][k]).powi(2))
-                    .sum::<f64>();
+                let q = &sp[i as usize];
+                let d2 = (q[0] - sp[a][0]).powi(2)
+                    + (q[1] - sp[a][1]).powi(2)
+                    + (q[2] - sp[a][2]).powi(2);
                 if d2 >= lo2 && d2 <= hi2 {
                     scratch.near.push(i);
                 }
             }
         });
-        crate::ppf::pick_partners(&scratch.near, 48, rng, &mut scratch.picked);
+        crate::ppf::pick_partners(&scratch.near, MAX_PARTNERS, rng, &mut scratch.picked);
         scratch.partners.clear();
         scratch.partners.extend(
             scratch
@@ -346,10 +407,80 @@ impl<'a> Context<'a> {
                 .iter()
                 .map(|&i| (sp[i as usize], so[i as usize])),
         );
-        match ppf.vote(&sp[a], &so[a], &scratch.partners, &mut scratch.votes) {
-            Some((pose, count)) if count >= 3 => pose,
-            _ => self.single_point(rng),
+        let mut v = ppf.vote(
+            &sp[a],
+            &so[a],
+            &scratch.partners,
+            top,
+            &mut scratch.votes,
+            &mut scratch.touched,
+        );
+        v.retain(|&(_, c)| c >= 3);
+        v
+    }
+
+    /// Point-pair proposal: a hypothesis of the pool, or a fresh vote from a random scene point;
+    /// a single-point proposal when neither exists.
+    fn point_pair(&self, rng: &mut Rng, scratch: &mut Scratch) -> Pose {
+        if !self.pool.is_empty() {
+            return self.pool[rng.below(self.pool.len())];
         }
+        let a = rng.below(self.scene.len());
+        match self.vote_at(a, 1, rng, scratch).first() {
+            Some((pose, _)) => *pose,
+            None => self.single_point(rng),
+        }
+    }
+
+    /// Vote from `anchors` evenly spread scene points (in parallel, one random stream each),
+    /// score every hypothesis on a fixed screen of model particles, re-rank the best fourfold of
+    /// the pool size on `model_points` particles, keep the `pool_size` best.
+    fn build_pool(&mut self) {
+        let p = self.params;
+        if self.ppf.is_none() || p.anchors == 0 || p.pool_size == 0 {
+            return;
+        }
+        let n = self.scene.len();
+        let stride = (n / p.anchors).max(1);
+        let anchors: Vec<usize> = (0..n).step_by(stride).collect();
+        let m = self.model.len() as u32;
+        let screen: Vec<u32> = (0..m)
+            .step_by(((m as usize) / POOL_SCREEN_POINTS).max(1))
+            .collect();
+        let (scene, scoring) = (
+            &self.levels[self.levels.len() - 1].0,
+            self.levels[self.levels.len() - 1].1,
+        );
+        let this = &*self;
+        let mut hyps: Vec<(f64, usize, Pose)> = parallel::install(|| {
+            anchors
+                .par_iter()
+                .with_min_len(16)
+                .map_init(Scratch::default, |scratch, &a| {
+                    let mut rng = Rng::stream(p.seed ^ 0xA11C_E5ED_5EED_0001, a as u64);
+                    this.vote_at(a, VOTES_PER_ANCHOR, &mut rng, scratch)
+                        .into_iter()
+                        .map(|(pose, _)| {
+                            (score(this.model, scene, &pose, &screen, scoring), a, pose)
+                        })
+                        .collect::<Vec<_>>()
+                })
+                .flatten()
+                .collect()
+        });
+        hyps.sort_by(|x, y| y.0.total_cmp(&x.0).then(x.1.cmp(&y.1)));
+        // The screen is noisy: re-rank its best fourfold on more particles before keeping the pool.
+        hyps.truncate(4 * p.pool_size);
+        let fine: Vec<u32> = (0..m)
+            .step_by(((m as usize) / p.model_points.max(1)).max(1))
+            .collect();
+        let mut ranked: Vec<(f64, usize, Pose)> = parallel::install(|| {
+            hyps.par_iter()
+                .map(|h| (score(this.model, scene, &h.2, &fine, scoring), h.1, h.2))
+                .collect()
+        });
+        ranked.sort_by(|x, y| y.0.total_cmp(&x.0).then(x.1.cmp(&y.1)));
+        self.pool = ranked.into_iter().take(p.pool_size).map(|h| h.2).collect();
     }
 
     /// Local proposal: Gaussian translation and vMF rotation about the model's current centre.
@@ -385,19 +516,70 @@ impl<'a> Context<'a> {
         for i in (1..m).rev() {
             perm.swap(i, rng.below(i + 1));
         }
-        let n = p.model_points.min(m);
-        let n1 = p.screen_points.min(n);
-        let eval = &perm[..n];
-        let mut nbrs = Scratch::default();
+        let eval = &perm[..p.model_points.min(m)];
+        let mut scratch = Scratch::default();
+        let x0 = if self.pool.is_empty() {
+            self.independent(&mut rng, &mut scratch)
+        } else {
+            self.pool[chain % self.pool.len()]
+        };
+        // Coarse-to-fine: the first part of the chain scores against a blurred scene, where an
+        // approximate hypothesis (a vote is a few degrees off) already scores well; the rest
+        // against the scene itself, starting from the coarse phase's best pose.
+        let split = if self.levels.len() > 1 {
+            (p.coarse_fraction * p.steps as f64) as usize
+        } else {
+            0
+        };
+        let mut x = x0;
+        if split > 0 {
+            x = self
+                .anneal(0, x, 0..split, eval, &mut rng, &mut scratch)
+                .pose;
+        }
+        let fine = self.levels.len() - 1;
+        let mut best = self.anneal(fine, x, split..p.steps, eval, &mut rng, &mut scratch);
+        // Greedy refinement: local moves with shrinking bandwidths, kept only when better.
+        let (pt1, pr1) = (p.local_position.1, p.local_orientation.1);
+        let (scene, scoring) = (&self.levels[fine].0, self.levels[fine].1);
+        for step in 0..p.refine_steps {
+            let f = step as f64 / p.refine_steps as f64;
+            let y = self.local(
+                &best.pose,
+                pt1 * (0.2f64).powf(f),
+                pr1 * (0.2f64).powf(f),
+                &mut rng,
+            );
+            let sy = score(self.model, scene, &y, eval, scoring);
+            if sy > best.score {
+                best = ChainResult { pose: y, score: sy };
+            }
+        }
+        best
+    }
 
-        let mut x = self.independent(&mut rng, &mut nbrs);
-        let mut head = partial_sum(self.model, self.scene, &x, &eval[..n1], self.scoring);
-        let mut s =
-            (head + partial_sum(self.model, self.scene, &x, &eval[n1..], self.scoring)) / n as f64;
+    /// Metropolis–Hastings with delayed acceptance over `steps` (indices into the whole chain,
+    /// which set temperature and bandwidths) against scene level `level`; returns the best state.
+    fn anneal(
+        &self,
+        level: usize,
+        x0: Pose,
+        steps: std::ops::Range<usize>,
+        eval: &[u32],
+        rng: &mut Rng,
+        scratch: &mut Scratch,
+    ) -> ChainResult {
+        let p = self.params;
+        let (scene, scoring) = (&self.levels[level].0, self.levels[level].1);
+        let n = eval.len();
+        let n1 = p.screen_points.min(n);
+        let mut x = x0;
+        let mut head = partial_sum(self.model, scene, &x, &eval[..n1], scoring);
+        let mut s = (head + partial_sum(self.model, scene, &x, &eval[n1..], scoring)) / n as f64;
         let mut best = ChainResult { pose: x, score: s };
         let (t0, t1) = p.temperature;
         let ((pt0, pt1), (pr0, pr1)) = (p.local_position, p.local_orientation);
-        for step in 0..p.steps {
+        for step in steps {
             let f = step as f64 / p.steps as f64;
             let temp = if f < p.anneal_fraction && p.anneal_fraction > 0.0 {
                 t0 * (t1 / t0).powf(f / p.anneal_fraction)
@@ -405,18 +587,18 @@ impl<'a> Context<'a> {
                 t1
             };
             let y = if rng.uniform() < p.independent_fraction {
-                self.independent(&mut rng, &mut nbrs)
+                self.independent(rng, scratch)
             } else {
                 self.local(
                     &x,
                     pt0 * (pt1 / pt0).powf(f),
                     pr0 * (pr1 / pr0).powf(f),
-                    &mut rng,
+                    rng,
                 )
             };
             // Stage 1 (screen): the first n₁ particles' mean, Metropolis on it.
             let (head_y, log_screen) = if n1 > 0 {
-                let h = partial_sum(self.model, self.scene, &y, &eval[..n1], self.scoring);
+                let h = partial_sum(self.model, scene, &y, &eval[..n1], scoring);
                 let lr = (h.ln() - head.ln()) / temp;
                 if h <= 0.0 || rng.uniform_open0().ln() > lr.min(0.0) {
                     continue;
@@ -426,8 +608,7 @@ impl<'a> Context<'a> {
                 (0.0, 0.0)
             };
             // Stage 2: the full score, with the screen's ratio divided out (delayed acceptance).
-            let sy = (head_y + partial_sum(self.model, self.scene, &y, &eval[n1..], self.scoring))
-                / n as f64;
+            let sy = (head_y + partial_sum(self.model, scene, &y, &eval[n1..], scoring)) / n as f64;
             let lr = (sy.ln() - s.ln()) / temp - log_screen.min(0.0);
             if sy > 0.0 && (s <= 0.0 || rng.uniform_open0().ln() <= lr.min(0.0)) {
                 x = y;
@@ -438,22 +619,39 @@ impl<'a> Context<'a> {
                 }
             }
         }
-        // Greedy refinement: local moves with shrinking bandwidths, kept only when better.
-        for step in 0..p.refine_steps {
-            let f = step as f64 / p.refine_steps as f64;
-            let y = self.local(
-                &best.pose,
-                pt1 * (0.2f64).powf(f),
-                pr1 * (0.2f64).powf(f),
-                &mut rng,
-            );
-            let sy = score(self.model, self.scene, &y, eval, self.scoring);
-            if sy > best.score {
-                best = ChainResult { pose: y, score: sy };
-            }
-        }
         best
     }
+}
+
+/// Point-pair-vote hypotheses of `model` in `scene` from the given scene reference points (one
+/// random stream each, from `seed`): `(reference index, pose, votes)` for those that voted.
+pub fn vote_hypotheses(
+    model: &R3S2Density,
+    scene: &R3S2Density,
+    anchors: &[usize],
+    seed: u64,
+) -> crate::Result<Vec<(usize, Pose, u16)>> {
+    if let Some(&a) = anchors.iter().find(|&&a| a >= scene.len()) {
+        return Err(crate::invalid!(
+            "anchor {a} is not a scene particle index (scene has {})",
+            scene.len()
+        ));
+    }
+    let params = PoseSearch::fast(model.len(), diameter(model), scene.kernel().sigma_t, seed);
+    let ctx = Context::new(model, scene, &params, diameter(model));
+    Ok(parallel::install(|| {
+        anchors
+            .par_iter()
+            .map_init(Scratch::default, |scratch, &a| {
+                let mut rng = Rng::stream(seed ^ 0xA11C_E5ED_5EED_0001, a as u64);
+                ctx.vote_at(a, VOTES_PER_ANCHOR, &mut rng, scratch)
+                    .into_iter()
+                    .map(|(pose, c)| (a, pose, c))
+                    .collect::<Vec<_>>()
+            })
+            .flatten()
+            .collect()
+    }))
 }
 
 /// Largest distance between two model particles' positions, approximated through the bounding box
@@ -484,7 +682,8 @@ pub fn estimate_pose(
             "the model's particles all lie at one point: its pose is undefined"
         ));
     }
-    let ctx = Context::new(model, scene, params, diam);
+    let mut ctx = Context::new(model, scene, params, diam);
+    ctx.build_pool();
     let all: Vec<u32> = (0..model.len() as u32).collect();
     let mut chains: Vec<ChainResult> = parallel::install(|| {
         (0..params.chains)
@@ -493,7 +692,13 @@ pub fn estimate_pose(
                 let r = ctx.run_chain(c);
                 ChainResult {
                     pose: r.pose,
-                    score: score(model, scene, &r.pose, &all, ctx.scoring),
+                    score: score(
+                        model,
+                        scene,
+                        &r.pose,
+                        &all,
+                        ctx.levels[ctx.levels.len() - 1].1,
+                    ),
                 }
             })
             .collect()

@@ -32,13 +32,13 @@ pub struct PpfParams {
 
 impl PpfParams {
     /// Defaults for an object of diameter `diameter` (m): distance step 5 % of it, angle step
-    /// 12°, partners between 10 % and 80 % of the diameter, 30 voting bins (12°).
+    /// 15°, partners between 10 % and 35 % of the diameter (close partners lie on the same object more often), 30 voting bins (12°).
     pub fn for_diameter(diameter: f64) -> PpfParams {
         PpfParams {
             distance_step: 0.05 * diameter,
-            angle_step: 12f64.to_radians(),
+            angle_step: 15f64.to_radians(),
             min_distance: 0.1 * diameter,
-            max_distance: 0.8 * diameter,
+            max_distance: 0.35 * diameter,
             angle_bins: 30,
         }
     }
@@ -139,19 +139,24 @@ impl PpfModel {
     }
 
     /// Vote with scene reference `(p, n)` and its `partners` (positions, normals); returns the
-    /// winning pose and its vote count, or `None` when nothing matched. `votes` is scratch space.
+    /// `top` most voted poses with their vote counts, best first (empty when nothing matched).
+    /// `votes` is scratch space (all zero between calls), `touched` too.
     pub fn vote(
         &self,
         p: &Vec3,
         n: &Vec3,
         partners: &[(Vec3, Vec3)],
+        top: usize,
         votes: &mut Vec<u16>,
-    ) -> Option<(Pose, u16)> {
+        touched: &mut Vec<u32>,
+    ) -> Vec<(Pose, u16)> {
         let bins = self.params.angle_bins;
-        votes.clear();
-        votes.resize(self.refs.len() * bins, 0);
+        if votes.len() != self.refs.len() * bins {
+            votes.clear();
+            votes.resize(self.refs.len() * bins, 0);
+        }
+        touched.clear();
         let ts = canonical(p, n);
-        let mut best = (0u16, 0usize);
         for (pb, nb) in partners {
             let Some(k) = self.params.key(p, n, pb, nb) else {
                 continue;
@@ -164,24 +169,37 @@ impl PpfModel {
                 let theta = (a_s - a_m as f64).rem_euclid(2.0 * PI);
                 let cell =
                     v as usize * bins + ((theta / (2.0 * PI) * bins as f64) as usize).min(bins - 1);
-                votes[cell] = votes[cell].saturating_add(1);
-                if votes[cell] > best.0 {
-                    best = (votes[cell], cell);
+                if votes[cell] == 0 {
+                    touched.push(cell as u32);
                 }
+                votes[cell] = votes[cell].saturating_add(1);
             }
         }
-        if best.0 == 0 {
-            return None;
+        // The `top` cells by count (ties: lower cell first, for determinism), then reset.
+        let mut cells: Vec<(u16, u32)> = touched.iter().map(|&c| (votes[c as usize], c)).collect();
+        for &c in touched.iter() {
+            votes[c as usize] = 0;
         }
-        let (v, bin) = (best.1 / bins, best.1 % bins);
-        let theta = (bin as f64 + 0.5) / bins as f64 * 2.0 * PI;
-        let (pm, nm) = &self.refs[v];
-        let tm = canonical(pm, nm);
-        let rx = Pose {
-            t: [0.0; 3],
-            q: rotation::from_axis_angle(&X_AXIS, theta),
-        };
-        Some((ts.inverse().compose(&rx).compose(&tm), best.0))
+        let top = top.min(cells.len());
+        if top == 0 {
+            return Vec::new();
+        }
+        cells.select_nth_unstable_by(top - 1, |x, y| y.0.cmp(&x.0).then(x.1.cmp(&y.1)));
+        cells.truncate(top);
+        cells.sort_by(|x, y| y.0.cmp(&x.0).then(x.1.cmp(&y.1)));
+        cells
+            .into_iter()
+            .map(|(count, cell)| {
+                let (v, bin) = (cell as usize / bins, cell as usize % bins);
+                let theta = (bin as f64 + 0.5) / bins as f64 * 2.0 * PI;
+                let (pm, nm) = &self.refs[v];
+                let rx = Pose {
+                    t: [0.0; 3],
+                    q: rotation::from_axis_angle(&X_AXIS, theta),
+                };
+                (ts.inverse().compose(&rx).compose(&canonical(pm, nm)), count)
+            })
+            .collect()
     }
 }
 
@@ -232,9 +250,9 @@ mod tests {
                 )
             })
             .collect();
-        let mut votes = Vec::new();
+        let (mut votes, mut touched) = (Vec::new(), Vec::new());
         let (a, na) = scene[7];
-        let (pose, count) = model.vote(&a, &na, &scene, &mut votes).unwrap();
+        let (pose, count) = model.vote(&a, &na, &scene, 1, &mut votes, &mut touched)[0];
         assert!(count > 10);
         let dt = rotation::norm3(&rotation::sub3(&pose.t, &truth.t));
         let dr = rotation::rotation_distance(&pose.q, &truth.q);

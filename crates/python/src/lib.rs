@@ -259,7 +259,7 @@ fn voxel_labels<'py>(
 #[pyfunction]
 #[pyo3(signature = (model, scene, *, preset, seed, chains=None, steps=None, model_points=None, screen_points=None,
                     independent_fraction=None, temperature=None, anneal_fraction=None, local_position=None,
-                    local_orientation=None, proposals=None, refine_steps=None, saturation=None))]
+                    local_orientation=None, proposals=None, refine_steps=None, saturation=None, coarse_factor=None, coarse_fraction=None, anchors=None, pool_size=None))]
 #[allow(clippy::too_many_arguments)]
 fn estimate_pose<'py>(
     py: Python<'py>,
@@ -279,6 +279,10 @@ fn estimate_pose<'py>(
     proposals: Option<&str>,
     refine_steps: Option<usize>,
     saturation: Option<f64>,
+    coarse_factor: Option<f64>,
+    coarse_fraction: Option<f64>,
+    anchors: Option<usize>,
+    pool_size: Option<usize>,
 ) -> PyResult<(Bound<'py, PyArray2<f64>>, Bound<'py, PyArray1<f64>>)> {
     use core::pose::{PoseSearch, Proposals};
     let (m, s) = (&model.inner, &scene.inner);
@@ -325,6 +329,18 @@ fn estimate_pose<'py>(
     }
     if let Some(v) = saturation {
         p.saturation = v;
+    }
+    if let Some(v) = coarse_factor {
+        p.coarse_factor = v;
+    }
+    if let Some(v) = coarse_fraction {
+        p.coarse_fraction = v;
+    }
+    if let Some(v) = anchors {
+        p.anchors = v;
+    }
+    if let Some(v) = pool_size {
+        p.pool_size = v;
     }
     if let Some(v) = proposals {
         p.proposals = match v {
@@ -374,6 +390,26 @@ fn pose_scores<'py>(
         })
     });
     Ok(PyArray1::from_vec(py, out))
+}
+
+/// Point-pair-vote pose hypotheses from scene reference points: (anchors (k,), poses (k, 7), votes (k,)).
+#[pyfunction]
+fn vote_hypotheses<'py>(
+    py: Python<'py>,
+    model: &R3S2DensityCore,
+    scene: &R3S2DensityCore,
+    anchors: Vec<usize>,
+    seed: u64,
+) -> PyResult<(Vec<usize>, Bound<'py, PyArray2<f64>>, Vec<u16>)> {
+    let hyps = py
+        .detach(|| core::pose::vote_hypotheses(&model.inner, &scene.inner, &anchors, seed))
+        .map_err(value_error)?;
+    let poses: Vec<f64> = hyps.iter().flat_map(|h| h.1.to_array()).collect();
+    Ok((
+        hyps.iter().map(|h| h.0).collect(),
+        to_2d(py, poses, 7),
+        hyps.iter().map(|h| h.2).collect(),
+    ))
 }
 
 /// Use `n` worker threads for parallel work (0: one per core).
@@ -427,6 +463,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(voxel_labels, m)?)?;
     m.add_function(wrap_pyfunction!(estimate_pose, m)?)?;
     m.add_function(wrap_pyfunction!(pose_scores, m)?)?;
+    m.add_function(wrap_pyfunction!(vote_hypotheses, m)?)?;
     m.add_function(wrap_pyfunction!(kappa_from_angle, m)?)?;
     m.add("DEFAULT_CUTOFF", core::kernel::DEFAULT_CUTOFF)?;
     m.add(

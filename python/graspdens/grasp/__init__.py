@@ -2,7 +2,7 @@
 
     from graspdens import grasp
     sim = grasp.GraspSimulator("mug")
-    r = sim.trial([0, -0.1, 0.05, 0.7071068, 0.7071068, 0, 0])   # hand -> object pose
+    r = sim.trial([-0.0080132, 0.0554366, 0.0588, -0.3387837, -0.2440575, -0.6636535, 0.6206655])
     r.success, r.epsilon, r.reason, r.contacts, r.joints
     results = sim.trials(poses, workers=2)                       # process pool, input order
 

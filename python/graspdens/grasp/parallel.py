@@ -18,6 +18,27 @@ __all__ = ["run_trials"]
 
 EXECUTORS = ("process", "ray")
 _WORKER_SIM = None
+# One BLAS thread per worker: a trial's linear algebra is tiny (7×7 systems, 6-D hulls), and
+# BLAS threads spinning on the same cores as the other workers cost more than they bring.
+_SINGLE_THREAD_ENV = {k: "1" for k in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS",
+                                       "MKL_NUM_THREADS", "RAYON_NUM_THREADS")}
+
+
+class _WorkerEnv:
+    """Set the single-thread variables (unless the user set them) while workers start."""
+
+    def __enter__(self):
+        self.saved = {k: os.environ.get(k) for k in _SINGLE_THREAD_ENV}
+        for k, v in _SINGLE_THREAD_ENV.items():
+            os.environ.setdefault(k, v)
+        return self
+
+    def __exit__(self, *exc):
+        for k, v in self.saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
 
 
 def _chunks(n: int, workers: int, chunksize: int | None) -> list[tuple[int, int]]:
@@ -69,8 +90,8 @@ def run_trials(sim, poses: np.ndarray, *, workers: int | None = None, executor: 
     results: list = [None] * n
     # spawn: safe with threads in the parent (MuJoCo, BLAS, Rust pools), same on every OS.
     ctx = mp.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker,
-                             initargs=(sim,)) as pool, \
+    with _WorkerEnv(), ProcessPoolExecutor(max_workers=workers, mp_context=ctx,
+                                           initializer=_init_worker, initargs=(sim,)) as pool, \
             _progress(n, progress, f"grasp trials ({sim.object.name}, {workers} workers)") as bar:
         pending = {pool.submit(_run_chunk, a, poses[a:b]) for a, b in _chunks(n, workers, chunksize)}
         while pending:
@@ -94,7 +115,9 @@ def _run_ray(sim, poses, workers, progress, chunksize) -> list:
     n = len(poses)
     workers = min(int(workers), n)
 
-    @ray.remote(num_cpus=1)
+    env = {k: os.environ.get(k, v) for k, v in _SINGLE_THREAD_ENV.items()}
+
+    @ray.remote(num_cpus=1, runtime_env={"env_vars": env})
     class _TrialActor:
         def __init__(self, s):
             self.sim = s          # unpickling rebuilds the MuJoCo model on the actor

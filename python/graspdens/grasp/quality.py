@@ -21,7 +21,8 @@ space is the convex hull ``W = conv{w_ij}`` (the set of wrenches reachable with 
 force ≤ 1). ε is the signed distance from the origin to the boundary of ``W``:
 
 * origin inside ``W`` (force closure): ε = min_k (−b_k) > 0 over the facets
-  ``a_k · w + b_k ≤ 0`` (‖a_k‖ = 1) — Ferrari & Canny's largest origin-centred ball in ``W``;
+  ``a_k · w + b_k ≤ 0`` (‖a_k‖ = 1) — Ferrari & Canny's largest origin-centred ball in ``W``,
+  by the expanding polytope algorithm (:func:`.hull.depth`; qhull as fallback);
 * origin outside: ε = −dist(0, W) < 0, the distance of the origin to the hull (Wolfe's
   minimum-norm-point algorithm, exact and far cheaper than building the 6-D hull);
 * a hull that is not full-dimensional has no interior (e.g. two antipodal contacts cannot
@@ -34,6 +35,8 @@ from __future__ import annotations
 
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError
+
+from .hull import depth, nearest_point
 
 __all__ = ["ferrari_canny", "contact_wrenches", "min_norm_point"]
 
@@ -121,65 +124,36 @@ def ferrari_canny(points, normals, *, friction, center, radius, edges: int = 8) 
     """
     w = contact_wrenches(points, normals, friction=friction, center=center,
                          radius=radius, edges=edges)
-    # Most grasps in exploration are not force closure: the min-norm point decides that
-    # (and gives ε there) in well under a millisecond; only grasps with the origin inside
-    # need the 6-D hull.
+    # Most grasps in exploration are not force closure: the nearest point decides that
+    # (and gives ε there) in well under a millisecond. Inside, EPA builds only the facets
+    # near the origin; qhull's full 6-D hull (thousands of facets) is the fallback.
     scale = float(np.max(np.abs(w)))
-    d_out = float(np.linalg.norm(min_norm_point(w)))
+    x, simplex = nearest_point(w)
+    d_out = float(np.linalg.norm(x))
     if d_out > 1e-10 * scale:
         return -d_out
     if len(w) < 7 or np.linalg.matrix_rank(w - w.mean(axis=0), tol=1e-9 * scale) < 6:
         return 0.0   # flat hull containing the origin: no interior
-    try:
-        hull = ConvexHull(w)
-    except QhullError:
-        return 0.0
-    # qhull facets: normal · x + offset <= 0 inside, unit normals -> -offset = distance.
-    return float(max(np.min(-hull.equations[:, -1]), 0.0))
+    eps = depth(w, simplex)
+    if eps is None:
+        eps = _qhull_depth(w)
+    return float(eps)
 
 
-def min_norm_point(points, *, tol: float = 1e-12, max_iter: int = 1000) -> np.ndarray:
-    """Point of ``conv(points)`` nearest the origin (Wolfe 1976, exact active-set method).
+def _qhull_depth(w: np.ndarray) -> float:
+    """Distance from the (interior) origin to the nearest facet of qhull's hull of ``w``."""
+    # Nearly coplanar cone edges can trip qhull's merging: allow wide merges next, and as a
+    # last resort joggle the input (perturbs ε by ~1e-11 relative).
+    for opts in (None, "Qbb Qc Qz Qx Q12", "QJ"):
+        try:
+            hull = ConvexHull(w, qhull_options=opts)
+        except QhullError:
+            continue
+        # Facets: unit normal · x + offset <= 0 inside, so -offset is the distance.
+        return max(float(np.min(-hull.equations[:, -1])), 0.0)
+    raise RuntimeError("qhull failed on the grasp wrench space")
 
-    ``points`` is ``(m, d)``; returns ``(d,)``. Each major cycle adds the point most opposed
-    to the current estimate ``x``; minor cycles project ``x`` onto the affine hull of the
-    active set and step back into the simplex when that projection leaves it.
-    """
-    P = np.asarray(points, dtype=np.float64)
-    sq = np.einsum("ij,ij->i", P, P)
-    scale = float(np.max(sq))
-    S = [int(np.argmin(sq))]
-    lam = np.array([1.0])
-    x = P[S[0]].copy()
-    for _ in range(max_iter):
-        dots = P @ x
-        j = int(np.argmin(dots))
-        # Optimality (Wolfe's test): no point lies beyond the plane through x normal to x.
-        if x @ x - dots[j] <= tol * scale or j in S:
-            return x
-        S.append(j)
-        lam = np.append(lam, 0.0)
-        while True:
-            Q = P[S]
-            k = len(S)
-            # Affine minimiser: min |Q^T a|^2 s.t. sum a = 1 (KKT system).
-            A = np.zeros((k + 1, k + 1))
-            A[:k, :k] = Q @ Q.T
-            A[:k, k] = A[k, :k] = 1.0
-            rhs = np.zeros(k + 1)
-            rhs[k] = 1.0
-            a = np.linalg.lstsq(A, rhs, rcond=None)[0][:k]
-            if np.all(a > tol):
-                lam = a
-                x = a @ Q
-                break
-            # Move from lam towards a until the first coefficient hits zero, drop it.
-            mask = a <= tol
-            theta = np.min(lam[mask] / (lam[mask] - a[mask]))
-            lam = lam + theta * (a - lam)
-            keep = lam > tol
-            S = [s for s, kp in zip(S, keep) if kp]
-            lam = lam[keep]
-            lam /= lam.sum()
-            x = lam @ P[S]
-    return x
+
+def min_norm_point(points) -> np.ndarray:
+    """Point of ``conv(points)`` nearest the origin (Wolfe's algorithm, see :mod:`.hull`)."""
+    return nearest_point(np.asarray(points, dtype=np.float64))[0]

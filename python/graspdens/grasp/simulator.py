@@ -123,7 +123,7 @@ def _quat_to_mat(q: np.ndarray) -> np.ndarray:
     ])
 
 
-def model_xml(obj: GraspObject, geometry: BarrettGeometry = BARRETT, *, lookahead: float = 0.02,
+def model_xml(obj: GraspObject, geometry: BarrettGeometry = BARRETT, *, lookahead: float = 0.008,
               visual: bool = False) -> str:
     """MJCF of the object (fixed, its frame = world) and the floating hand.
 
@@ -201,7 +201,7 @@ class GraspSimulator:
 
     def __init__(self, obj, *, spread: float = 0.0, friction: float = 0.3,
                  palm_friction: float = 0.2, threshold: float = 0.05, approach: float = 0.005,
-                 touch: float = 5e-4, lookahead: float = 0.02, edges: int = 8,
+                 touch: float = 5e-4, lookahead: float = 0.008, edges: int = 8,
                  max_queries: int = 400, geometry: BarrettGeometry = BARRETT):
         self.object = load_object(obj)
         g = geometry
