@@ -29,7 +29,7 @@ from .density import R3S2Density, _seed, as_rows
 __all__ = ["PoseEstimate", "Recognition", "estimate_pose", "pose_scores", "recognize"]
 
 _OVERRIDES = {"steps", "model_points", "screen_points", "independent_fraction", "temperature", "anneal_fraction",
-              "local_position", "local_orientation", "proposals", "refine_steps", "saturation", "coarse_factor", "coarse_fraction", "anchors", "pool_size"}
+              "local_position", "local_orientation", "proposals", "refine_steps", "saturation", "coarse_factor", "coarse_fraction", "anchors", "pool_size", "viewpoint", "free_space_weight"}
 
 
 @dataclass(frozen=True)

@@ -24,6 +24,7 @@ pub mod ppf;
 pub mod rng;
 pub mod rotation;
 pub mod special;
+pub mod visibility;
 
 pub use density::{Density, EvalMethod, R3S2Density, SE3Density};
 pub use error::{InvalidInput, Result};

@@ -29,6 +29,7 @@ use crate::parallel;
 use crate::ppf::{PpfModel, PpfParams};
 use crate::rng::Rng;
 use crate::rotation::{self, Pose, Vec3};
+use crate::visibility::{FreeSpace, Seen};
 use rayon::prelude::*;
 
 /// How independent proposals are made.
@@ -74,6 +75,10 @@ pub struct PoseSearch {
     /// independent proposals (0: votes from a random reference point at each proposal).
     pub anchors: usize,
     pub pool_size: usize,
+    /// Where the scene was seen from (scene frame), to penalise model particles in space the
+    /// sensor saw empty (`free_space_weight` each); `None`: no free-space reasoning.
+    pub viewpoint: Option<Vec3>,
+    pub free_space_weight: f64,
     pub seed: u64,
 }
 
@@ -105,6 +110,8 @@ impl PoseSearch {
             coarse_fraction: 0.0,
             anchors: 0,
             pool_size: 0,
+            viewpoint: None,
+            free_space_weight: 0.0,
             seed,
         }
     }
@@ -125,6 +132,7 @@ impl PoseSearch {
             coarse_fraction: 0.0,
             anchors: 600,
             pool_size: 64,
+            free_space_weight: 1.0,
             ..PoseSearch::reference(model_len, diameter, scene_bandwidth, seed)
         }
     }
@@ -165,6 +173,17 @@ impl PoseSearch {
                 "coarse_factor must be > 0 and coarse_fraction in [0, 1]"
             ));
         }
+        if let Some(v) = self.viewpoint {
+            if v.iter().any(|c| !c.is_finite()) {
+                return Err(crate::invalid!("viewpoint must be finite, got {v:?}"));
+            }
+        }
+        if !(self.free_space_weight.is_finite() && self.free_space_weight >= 0.0) {
+            return Err(crate::invalid!(
+                "free_space_weight must be >= 0, got {}",
+                self.free_space_weight
+            ));
+        }
         if !(self.saturation.is_finite() && self.saturation >= 0.0) {
             return Err(crate::invalid!(
                 "saturation must be >= 0, got {}",
@@ -195,15 +214,22 @@ impl PoseEstimate {
 }
 
 /// How a model particle's scene density becomes its contribution to a pose score.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone)]
 pub struct Scoring {
     /// `0`: the plain density (Eq. 2.25); else contributions `min(s/s_sat, 1)`.
     pub s_sat: f64,
+    /// Free-space evidence of the view and the penalty per violating particle.
+    pub free_space: Option<std::sync::Arc<FreeSpace>>,
+    pub free_space_weight: f64,
 }
 
 impl Scoring {
     /// Plain cross-correlation.
-    pub const PLAIN: Scoring = Scoring { s_sat: 0.0 };
+    pub const PLAIN: Scoring = Scoring {
+        s_sat: 0.0,
+        free_space: None,
+        free_space_weight: 0.0,
+    };
 
     /// Robust scoring with `s_sat = fraction × median` of the scene density at (up to 512 of)
     /// its own particles: the level a model particle lying on a seen surface reaches. Saturation
@@ -223,51 +249,77 @@ impl Scoring {
         let median = v[v.len() / 2];
         Scoring {
             s_sat: if median > 0.0 { fraction * median } else { 0.0 },
+            ..Scoring::PLAIN
         }
     }
 
+    /// The same scoring, each particle in space the sensor saw empty costing `weight`.
+    pub fn with_free_space(self, free_space: Option<FreeSpace>, weight: f64) -> Scoring {
+        Scoring {
+            free_space: free_space.map(std::sync::Arc::new),
+            free_space_weight: weight,
+            ..self
+        }
+    }
+
+    /// `(support, count)` of one moved model particle at `x` with scene density `v`: its
+    /// (saturated) density, minus the penalty where a view says the space is empty.
     #[inline]
-    fn contribution(&self, v: f64) -> f64 {
-        if self.s_sat > 0.0 {
+    fn contribution(&self, v: f64, x: &Vec3) -> (f64, f64) {
+        let c = if self.s_sat > 0.0 {
             (v / self.s_sat).min(1.0)
         } else {
             v
+        };
+        match &self.free_space {
+            Some(fs) if fs.classify(x) == Seen::Free => (c - self.free_space_weight, 1.0),
+            _ => (c, 1.0),
         }
+    }
+
+    /// Score from summed `(support, count)` over `n` particles: the mean support.
+    #[inline]
+    pub fn combine(&self, (support, _count): (f64, f64), n: usize) -> f64 {
+        support / n.max(1) as f64
     }
 }
 
-/// Score of pose `x`: the mean contribution of the model particles `idx` moved by `x` — with
-/// [`Scoring::PLAIN`], the Monte Carlo cross-correlation of Eq. 2.25 with the model particles
-/// as draws (unnormalised scene density).
+/// Score of pose `x` over the model particles `idx` — with [`Scoring::PLAIN`], the Monte Carlo
+/// cross-correlation of Eq. 2.25 with the model particles as draws (unnormalised scene density).
 pub fn score(
     model: &R3S2Density,
     scene: &R3S2Density,
     x: &Pose,
     idx: &[u32],
-    scoring: Scoring,
+    scoring: &Scoring,
 ) -> f64 {
-    partial_sum(model, scene, x, idx, scoring) / idx.len().max(1) as f64
+    scoring.combine(partial_sum(model, scene, x, idx, scoring), idx.len())
 }
 
+/// Summed `(support, expected)` of the model particles `idx` moved by `x`.
 #[inline]
 fn partial_sum(
     model: &R3S2Density,
     scene: &R3S2Density,
     x: &Pose,
     idx: &[u32],
-    scoring: Scoring,
-) -> f64 {
+    scoring: &Scoring,
+) -> (f64, f64) {
     let (mp, mo) = (model.positions(), model.orientations());
-    idx.iter()
-        .map(|&i| {
-            let i = i as usize;
-            scoring.contribution(scene.value_at(
-                &x.apply(&mp[i]),
-                &Direction::transform(x, &mo[i]),
-                EvalMethod::Tree,
-            ))
-        })
-        .sum()
+    idx.iter().fold((0.0, 0.0), |acc, &i| {
+        let i = i as usize;
+        let p = x.apply(&mp[i]);
+        let (s, e) = scoring.contribution(
+            scene.value_at(&p, &Direction::transform(x, &mo[i]), EvalMethod::Tree),
+            &p,
+        );
+        (acc.0 + s, acc.1 + e)
+    })
+}
+
+#[inline]
+fn add2(a: (f64, f64), b: (f64, f64)) -> (f64, f64) {
+    (a.0 + b.0, a.1 + b.1)
 }
 
 /// Hypotheses kept from each reference point's vote: clutter partners add spurious votes, so the
@@ -328,10 +380,13 @@ impl<'a> Context<'a> {
             )
             .expect("bandwidths scaled from valid ones");
             let blurred = scene.with_kernel(coarse);
-            let scoring = Scoring::robust(&blurred, params.saturation);
+            let scoring = Scoring::robust(&blurred, params.saturation)
+                .with_free_space(free_space(scene, params), params.free_space_weight);
             levels.push((blurred, scoring));
         }
-        levels.push((scene.clone(), Scoring::robust(scene, params.saturation)));
+        let scoring = Scoring::robust(scene, params.saturation)
+            .with_free_space(free_space(scene, params), params.free_space_weight);
+        levels.push((scene.clone(), scoring));
         let ppf = (params.proposals == Proposals::PointPairs).then(|| {
             // Deterministic subsets keep the table small: ≤ 1500 references, ≤ 200 partners.
             let refs: Vec<usize> = (0..mp.len()).step_by((mp.len() / 1500).max(1)).collect();
@@ -449,7 +504,7 @@ impl<'a> Context<'a> {
             .collect();
         let (scene, scoring) = (
             &self.levels[self.levels.len() - 1].0,
-            self.levels[self.levels.len() - 1].1,
+            &self.levels[self.levels.len() - 1].1,
         );
         let this = &*self;
         let mut hyps: Vec<(f64, usize, Pose)> = parallel::install(|| {
@@ -541,7 +596,7 @@ impl<'a> Context<'a> {
         let mut best = self.anneal(fine, x, split..p.steps, eval, &mut rng, &mut scratch);
         // Greedy refinement: local moves with shrinking bandwidths, kept only when better.
         let (pt1, pr1) = (p.local_position.1, p.local_orientation.1);
-        let (scene, scoring) = (&self.levels[fine].0, self.levels[fine].1);
+        let (scene, scoring) = (&self.levels[fine].0, &self.levels[fine].1);
         for step in 0..p.refine_steps {
             let f = step as f64 / p.refine_steps as f64;
             let y = self.local(
@@ -570,12 +625,19 @@ impl<'a> Context<'a> {
         scratch: &mut Scratch,
     ) -> ChainResult {
         let p = self.params;
-        let (scene, scoring) = (&self.levels[level].0, self.levels[level].1);
+        let (scene, scoring) = (&self.levels[level].0, &self.levels[level].1);
         let n = eval.len();
         let n1 = p.screen_points.min(n);
         let mut x = x0;
         let mut head = partial_sum(self.model, scene, &x, &eval[..n1], scoring);
-        let mut s = (head + partial_sum(self.model, scene, &x, &eval[n1..], scoring)) / n as f64;
+        let mut s = scoring.combine(
+            add2(
+                head,
+                partial_sum(self.model, scene, &x, &eval[n1..], scoring),
+            ),
+            n,
+        );
+        let mut head_score = scoring.combine(head, n1);
         let mut best = ChainResult { pose: x, score: s };
         let (t0, t1) = p.temperature;
         let ((pt0, pt1), (pr0, pr1)) = (p.local_position, p.local_orientation);
@@ -599,21 +661,29 @@ impl<'a> Context<'a> {
             // Stage 1 (screen): the first n₁ particles' mean, Metropolis on it.
             let (head_y, log_screen) = if n1 > 0 {
                 let h = partial_sum(self.model, scene, &y, &eval[..n1], scoring);
-                let lr = (h.ln() - head.ln()) / temp;
-                if h <= 0.0 || rng.uniform_open0().ln() > lr.min(0.0) {
+                let hs = scoring.combine(h, n1);
+                let lr = (hs.ln() - head_score.ln()) / temp;
+                if hs <= 0.0 || (head_score > 0.0 && rng.uniform_open0().ln() > lr.min(0.0)) {
                     continue;
                 }
-                (h, lr)
+                (h, if head_score > 0.0 { lr } else { 0.0 })
             } else {
-                (0.0, 0.0)
+                ((0.0, 0.0), 0.0)
             };
             // Stage 2: the full score, with the screen's ratio divided out (delayed acceptance).
-            let sy = (head_y + partial_sum(self.model, scene, &y, &eval[n1..], scoring)) / n as f64;
+            let sy = scoring.combine(
+                add2(
+                    head_y,
+                    partial_sum(self.model, scene, &y, &eval[n1..], scoring),
+                ),
+                n,
+            );
             let lr = (sy.ln() - s.ln()) / temp - log_screen.min(0.0);
             if sy > 0.0 && (s <= 0.0 || rng.uniform_open0().ln() <= lr.min(0.0)) {
                 x = y;
                 s = sy;
                 head = head_y;
+                head_score = scoring.combine(head, n1);
                 if s > best.score {
                     best = ChainResult { pose: x, score: s };
                 }
@@ -652,6 +722,24 @@ pub fn vote_hypotheses(
             .flatten()
             .collect()
     }))
+}
+
+/// The free-space grid of a search with a viewpoint: cells of 2.5 position bandwidths at the
+/// scene's median range, depth tolerance 3 bandwidths.
+fn free_space(scene: &R3S2Density, params: &PoseSearch) -> Option<FreeSpace> {
+    let c = params.viewpoint?;
+    if params.free_space_weight <= 0.0 {
+        return None;
+    }
+    let mut ranges: Vec<f64> = scene
+        .positions()
+        .iter()
+        .map(|p| rotation::norm3(&rotation::sub3(p, &c)))
+        .collect();
+    ranges.sort_by(f64::total_cmp);
+    let median = ranges[ranges.len() / 2].max(1e-6);
+    let st = scene.kernel().sigma_t;
+    FreeSpace::new(scene.positions(), &c, 2.5 * st / median, 3.0 * st)
 }
 
 /// Largest distance between two model particles' positions, approximated through the bounding box
@@ -697,7 +785,7 @@ pub fn estimate_pose(
                         scene,
                         &r.pose,
                         &all,
-                        ctx.levels[ctx.levels.len() - 1].1,
+                        &ctx.levels[ctx.levels.len() - 1].1,
                     ),
                 }
             })

@@ -259,7 +259,7 @@ fn voxel_labels<'py>(
 #[pyfunction]
 #[pyo3(signature = (model, scene, *, preset, seed, chains=None, steps=None, model_points=None, screen_points=None,
                     independent_fraction=None, temperature=None, anneal_fraction=None, local_position=None,
-                    local_orientation=None, proposals=None, refine_steps=None, saturation=None, coarse_factor=None, coarse_fraction=None, anchors=None, pool_size=None))]
+                    local_orientation=None, proposals=None, refine_steps=None, saturation=None, coarse_factor=None, coarse_fraction=None, anchors=None, pool_size=None, viewpoint=None, free_space_weight=None))]
 #[allow(clippy::too_many_arguments)]
 fn estimate_pose<'py>(
     py: Python<'py>,
@@ -283,6 +283,8 @@ fn estimate_pose<'py>(
     coarse_fraction: Option<f64>,
     anchors: Option<usize>,
     pool_size: Option<usize>,
+    viewpoint: Option<[f64; 3]>,
+    free_space_weight: Option<f64>,
 ) -> PyResult<(Bound<'py, PyArray2<f64>>, Bound<'py, PyArray1<f64>>)> {
     use core::pose::{PoseSearch, Proposals};
     let (m, s) = (&model.inner, &scene.inner);
@@ -342,6 +344,12 @@ fn estimate_pose<'py>(
     if let Some(v) = pool_size {
         p.pool_size = v;
     }
+    if viewpoint.is_some() {
+        p.viewpoint = viewpoint;
+    }
+    if let Some(v) = free_space_weight {
+        p.free_space_weight = v;
+    }
     if let Some(v) = proposals {
         p.proposals = match v {
             "single_point" => Proposals::SinglePoint,
@@ -385,7 +393,7 @@ fn pose_scores<'py>(
         core::parallel::install(|| {
             poses
                 .par_iter()
-                .map(|x| core::pose::score(m, s, x, &all, scoring))
+                .map(|x| core::pose::score(m, s, x, &all, &scoring))
                 .collect()
         })
     });
