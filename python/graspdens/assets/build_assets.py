@@ -1,8 +1,8 @@
 #!/usr/bin/env python3
 """Regenerate the grasp-trial assets: Barrett hand MJCF and the four objects of Figure 5.6.
 
-    python assets/build_assets.py            # everything
-    python assets/build_assets.py mug teapot # some objects (the hand is always rewritten)
+    python python/graspdens/assets/build_assets.py            # everything
+    python python/graspdens/assets/build_assets.py mug teapot # some objects (the hand is always rewritten)
 
 Objects are ~10 cm tall, object frame at the centre of the base, +z up (SPEC §6):
 goblet, mug and wine glass are solids of revolution of closed (r, z) profiles (hollow, with
