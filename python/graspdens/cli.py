@@ -9,7 +9,8 @@ import sys
 def _demo(args: argparse.Namespace) -> int:
     from .demo import run
 
-    run(args.out, n_particles=args.particles, n_samples=args.samples, seed=args.seed)
+    run(args.out, n_particles=args.particles, n_samples=args.samples, trials=args.trials, workers=args.workers,
+        seed=args.seed)
     return 0
 
 
@@ -20,6 +21,8 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--out", default="out/demo", help="output directory (default: out/demo)")
     demo.add_argument("--particles", type=int, default=500)
     demo.add_argument("--samples", type=int, default=20_000)
+    demo.add_argument("--trials", type=int, default=1000, help="grasp trials per density (0: densities only)")
+    demo.add_argument("--workers", type=int, default=None, help="trial processes (default: one per core)")
     demo.add_argument("--seed", type=int, default=0)
     demo.set_defaults(func=_demo)
     # Subcommands contributed by subpackages, each registering itself through add_parser().

@@ -6,8 +6,8 @@
     r.success, r.epsilon, r.reason, r.contacts, r.joints
     results = sim.trials(poses, workers=2)                       # process pool, input order
 
-This subpackage depends on mujoco, trimesh, scipy (and coacd for user meshes) only; it does not
-need the compiled core.
+Grasp densities (SPEC §5): ``initial_density`` from an object's surface, ``demonstration_density``
+from teacher poses, ``empirical_density`` from trial outcomes by importance sampling.
 """
 
 import os as _os
@@ -19,6 +19,7 @@ if ("mujoco" not in _sys.modules and "MUJOCO_GL" not in _os.environ
         and _sys.platform.startswith("linux") and not _os.environ.get("DISPLAY")):
     _os.environ["MUJOCO_GL"] = "egl"
 
+from .density import approach_poses, demonstration_density, empirical_density, initial_density
 from .objects import BUILTIN_OBJECTS, GraspObject, assets_dir, load_object
 from .quality import contact_wrenches, ferrari_canny
 from .simulator import REASONS, Contacts, GraspSimulator, TrialResult
@@ -26,4 +27,5 @@ from .simulator import REASONS, Contacts, GraspSimulator, TrialResult
 __all__ = [
     "ferrari_canny", "contact_wrenches", "GraspSimulator", "TrialResult", "Contacts", "REASONS",
     "GraspObject", "load_object", "assets_dir", "BUILTIN_OBJECTS",
+    "approach_poses", "initial_density", "demonstration_density", "empirical_density",
 ]
