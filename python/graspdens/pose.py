@@ -26,7 +26,7 @@ from numpy.typing import NDArray
 from . import _core
 from .density import R3S2Density, _seed, as_rows
 
-__all__ = ["PoseEstimate", "Recognition", "estimate_pose", "pose_scores", "recognize"]
+__all__ = ["PoseEstimate", "Recognition", "estimate_pose", "point_pair_hypotheses", "pose_scores", "recognize"]
 
 _OVERRIDES = {"steps", "model_points", "screen_points", "independent_fraction", "temperature", "anneal_fraction",
               "local_position", "local_orientation", "proposals", "refine_steps", "saturation", "coarse_factor", "coarse_fraction", "anchors", "pool_size", "viewpoint", "free_space_weight"}
@@ -122,3 +122,17 @@ def recognize(models: dict[str, R3S2Density], scene: R3S2Density, *, threshold: 
     ranking.sort(key=lambda r: -r[1])
     best = ranking[0][0] if ranking[0][1] >= threshold else None
     return Recognition(best=best, ranking=ranking)
+
+
+def point_pair_hypotheses(model: R3S2Density, scene: R3S2Density, anchors, *, seed: int | None = None):
+    """The point-pair-vote pose hypotheses the ``fast`` search starts from (for diagnosis): for each
+    scene particle index in ``anchors``, up to three poses voted by its partners.
+
+    Returns ``(anchor (k,), poses (k, 7), votes (k,))``.
+    """
+    _check_models(model, scene)
+    idx = np.asarray(anchors)
+    if idx.ndim != 1 or (idx.size and (not np.issubdtype(idx.dtype, np.integer) or idx.min() < 0)):
+        raise ValueError("anchors must be a 1-D array of non-negative scene particle indices")
+    a, poses, votes = _core.vote_hypotheses(model._impl, scene._impl, [int(i) for i in idx], _seed(seed))
+    return np.asarray(a, dtype=np.int64), poses, np.asarray(votes, dtype=np.int64)
