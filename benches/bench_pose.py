@@ -58,10 +58,12 @@ def _graspdens(method):
 
     Both clouds become surface models on one voxel grid (``graspdens.visual`` defaults:
     voxel = diameter / 40, σ_t = 1 voxel, σ_r = 0.3 rad); scene normals by k-NN PCA oriented
-    towards the sensor. The time covers both models and the search, like the peers'.
+    towards the sensor; the sensor position is passed to the search (free-space evidence). The
+    time covers both models and the search, like the peers'.
     """
     def run(model_points, model_normals, scene_points, viewpoint, *, diameter, seed):
         try:
+            from graspdens import pose as pose_api
             from graspdens import visual
             from graspdens.pose import estimate_pose
         except ImportError as exc:
@@ -70,7 +72,9 @@ def _graspdens(method):
         voxel = visual.default_voxel(diameter)
         model = visual.surface_model(model_points, model_normals, voxel=voxel)
         scene = visual.scene_model(scene_points, voxel=voxel, viewpoint=viewpoint)
-        est = estimate_pose(model, scene, seed=seed, method=method)
+        # The sensor position enables the free-space term where the core has it.
+        extra = {"viewpoint": viewpoint} if "viewpoint" in getattr(pose_api, "_OVERRIDES", ()) else {}
+        est = estimate_pose(model, scene, seed=seed, method=method, **extra)
         return matrix_from_pose(est.pose), time.perf_counter() - t0
 
     run.__name__ = f"graspdens_{method}"

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 _MAX_SCENE_POINTS = 15_000  # scatter plots beyond this are slow and no clearer
+_MAX_MODEL_POINTS = 2_000   # a denser model would hide the scene it is compared with
 
 
 def save_overlay(path, scene_points: np.ndarray, model_points: np.ndarray, title: str = "",
@@ -32,13 +33,17 @@ def save_overlay(path, scene_points: np.ndarray, model_points: np.ndarray, title
     rng = np.random.default_rng(seed)
     if len(near) > _MAX_SCENE_POINTS:
         near = near[rng.choice(len(near), _MAX_SCENE_POINTS, replace=False)]
+    if len(model) > _MAX_MODEL_POINTS:
+        model = model[rng.choice(len(model), _MAX_MODEL_POINTS, replace=False)]
+    # Sparse scans (a few hundred points) get bigger, darker dots so they stay visible.
+    dot = float(np.clip(3000.0 / max(len(near), 1), 0.6, 6.0))
 
     fig = plt.figure(figsize=(11, 5.2), dpi=110)
     half = radius / 1.5
     for i, (elev, azim) in enumerate(((15, -60), (60, 30))):
         ax = fig.add_subplot(1, 2, i + 1, projection="3d")
-        ax.scatter(*near.T, s=0.6, c="0.55", alpha=0.5, linewidths=0, depthshade=False)
-        ax.scatter(*model.T, s=1.2, c="tab:red", alpha=0.8, linewidths=0, depthshade=False)
+        ax.scatter(*model.T, s=1.2, c="tab:red", alpha=0.6, linewidths=0, depthshade=False)
+        ax.scatter(*near.T, s=dot, c="0.35", alpha=0.6, linewidths=0, depthshade=False)
         for k, set_lim in enumerate((ax.set_xlim, ax.set_ylim, ax.set_zlim)):
             set_lim(centre[k] - half, centre[k] + half)
         ax.set_box_aspect((1, 1, 1))

@@ -38,6 +38,8 @@ def add_parser(subparsers) -> None:
     p.add_argument("--voxel", type=float, help="voxel size in metres (default: model diameter / 40)")
     p.add_argument("--viewpoint", type=float, nargs=3, metavar=("X", "Y", "Z"),
                    help="sensor position in the scene frame, metres (orients scene normals)")
+    p.add_argument("--remove-plane", action="store_true",
+                   help="drop the scene's dominant plane (a table) before matching")
     p.set_defaults(func=run)
 
 
@@ -87,9 +89,14 @@ def run(args: argparse.Namespace) -> int:
         diameter = visual.cloud_diameter(obj.points)
         voxel = args.voxel or visual.default_voxel(diameter)
         model = visual.surface_model(obj, voxel=voxel)
-    scene = visual.scene_model(scene_cloud.points, voxel=voxel, viewpoint=args.viewpoint)
+    scene = visual.scene_model(scene_cloud.points, voxel=voxel, viewpoint=args.viewpoint,
+                               remove_plane=args.remove_plane)
     t_models = time.perf_counter() - t0
-    est = estimate_pose(model, scene, chains=args.chains, seed=args.seed, method=args.method)
+    # With a sensor position the search can also use free-space evidence (where the core has it).
+    from . import pose as pose_api
+
+    extra = {"viewpoint": list(args.viewpoint)} if args.viewpoint and "viewpoint" in pose_api._OVERRIDES else {}
+    est = estimate_pose(model, scene, chains=args.chains, seed=args.seed, method=args.method, **extra)
 
     pose = [float(v) for v in est.pose]
     print("pose  x y z qw qx qy qz (model → scene, metres):", " ".join(f"{v:.6g}" for v in pose))
@@ -108,7 +115,8 @@ def run(args: argparse.Namespace) -> int:
                          "orientation_bandwidth": model.orientation_bandwidth,
                          "model_units": args.model_units or args.units or "m",
                          "scene_units": scene_cloud.source_units,
-                         "viewpoint": args.viewpoint, **est.settings},
+                         "viewpoint": args.viewpoint, "remove_plane": args.remove_plane,
+                         **est.settings},
         })
         print(f"wrote {args.out}")
     if args.image:
