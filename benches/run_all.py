@@ -13,6 +13,8 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 BENCHES = {"density": "bench_density.py", "pose": "bench_pose.py", "trials": "bench_trials.py"}
+#: The flag each benchmark takes for its JSON output.
+JSON_FLAG = {"density": "--json", "pose": "--out", "trials": "--json"}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -24,7 +26,7 @@ def main(argv: list[str] | None = None) -> int:
     failed = []
     for name in args.only:
         print(f"\n=== {name} ===", flush=True)
-        rc = subprocess.call([sys.executable, str(HERE / BENCHES[name]), "--json", str(args.out / f"{name}.json")])
+        rc = subprocess.call([sys.executable, str(HERE / BENCHES[name]), JSON_FLAG[name], str(args.out / f"{name}.json")])
         if rc:
             failed.append(name)
     if failed:

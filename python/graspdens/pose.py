@@ -36,8 +36,10 @@ _OVERRIDES = {"steps", "model_points", "screen_points", "independent_fraction", 
 class PoseEstimate:
     """Result of :func:`estimate_pose`.
 
-    ``pose``: ``(7,)`` model frame → scene frame ``[x y z qw qx qy qz]``; ``score``: mean scene
-    density (unnormalised) at the moved model particles; ``chains``: every chain's best pose
+    ``pose``: ``(7,)`` model frame → scene frame ``[x y z qw qx qy qz]``; ``score``: the search's
+    objective at that pose — with ``method="fast"`` the fraction of model particles the scene
+    supports (``pose_scores(..., saturation=0.5)``), with ``"reference"`` the mean unnormalised
+    scene density (``saturation=0``); ``settings["saturation"]`` says which; ``chains``: every chain's best pose
     ``(c, 7)`` and ``chain_scores`` ``(c,)``, best first; ``seconds``: wall time.
     """
 
@@ -76,11 +78,18 @@ def estimate_pose(model: R3S2Density, scene: R3S2Density, *, chains: int = 8, se
     kw = dict(overrides)
     if not refine:
         kw["refine_steps"] = 0
+    if "viewpoint" in kw and kw["viewpoint"] is not None:
+        vp = np.asarray(kw["viewpoint"], dtype=np.float64)
+        if vp.shape != (3,) or not np.all(np.isfinite(vp)):
+            raise ValueError(f"viewpoint must be a finite (3,) point in the scene frame, got {kw['viewpoint']!r}")
+        kw["viewpoint"] = tuple(float(c) for c in vp)
     t0 = time.perf_counter()
     poses, scores = _core.estimate_pose(model._impl, scene._impl, preset=method, seed=_seed(seed),
                                         chains=int(chains), **kw)
+    # Record the scoring so scores can be compared with pose_scores(..., saturation=...).
+    settings = {"saturation": 0.5 if method == "fast" else 0.0, **kw}
     return PoseEstimate(pose=poses[0], score=float(scores[0]), chains=poses, chain_scores=scores,
-                        seconds=time.perf_counter() - t0, method=method, settings=kw)
+                        seconds=time.perf_counter() - t0, method=method, settings=settings)
 
 
 def pose_scores(model: R3S2Density, scene: R3S2Density, poses, *, saturation: float = 0.0) -> NDArray[np.float64]:
@@ -108,6 +117,8 @@ def recognize(models: dict[str, R3S2Density], scene: R3S2Density, *, threshold: 
     The normalised likelihood of a model is its robust score at its estimated pose: the fraction
     of its particles the scene supports (1 for a complete view, the visible fraction under
     occlusion, near 0 when absent), which compares models of any size and density on one scale.
+    Remove a dominant support plane from the scene first (:func:`graspdens.visual.segment_plane`):
+    a flat face of a box or cylinder model resting on it would count as support.
     """
     if not isinstance(models, dict) or not models:
         raise ValueError("recognize needs a non-empty dict {name: model}")

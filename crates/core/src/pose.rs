@@ -116,13 +116,14 @@ impl PoseSearch {
         }
     }
 
-    /// The project's defaults: point-pair proposals, robust (saturated) scores, a 48-particle
-    /// delayed-acceptance screen, 300 particles per score, 2 000 steps, and a greedy refinement.
+    /// The project's defaults: a pool of point-pair-vote hypotheses from 600 scene points, robust
+    /// (saturated) scores, a 48-particle delayed-acceptance screen, 150 particles per score,
+    /// 600 steps per chain, and a greedy refinement of the two best chains.
     pub fn fast(model_len: usize, diameter: f64, scene_bandwidth: f64, seed: u64) -> PoseSearch {
         PoseSearch {
             chains: 8,
             steps: 600,
-            model_points: model_len.min(300),
+            model_points: model_len.min(150),
             screen_points: 48,
             independent_fraction: 0.3,
             proposals: Proposals::PointPairs,
@@ -321,6 +322,9 @@ fn partial_sum(
 fn add2(a: (f64, f64), b: (f64, f64)) -> (f64, f64) {
     (a.0 + b.0, a.1 + b.1)
 }
+
+/// Chains refined after the search (the best ones after re-scoring).
+const REFINED_CHAINS: usize = 2;
 
 /// Hypotheses kept from each reference point's vote: clutter partners add spurious votes, so the
 /// right cell is often second or third.
@@ -562,7 +566,8 @@ impl<'a> Context<'a> {
         }
     }
 
-    fn run_chain(&self, chain: usize) -> ChainResult {
+    /// One chain's best pose (its score on the chain's particles is not comparable across chains).
+    fn run_chain(&self, chain: usize) -> Pose {
         let p = self.params;
         let mut rng = Rng::stream(p.seed, chain as u64);
         let m = self.model.len();
@@ -593,24 +598,39 @@ impl<'a> Context<'a> {
                 .pose;
         }
         let fine = self.levels.len() - 1;
-        let mut best = self.anneal(fine, x, split..p.steps, eval, &mut rng, &mut scratch);
-        // Greedy refinement: local moves with shrinking bandwidths, kept only when better.
+        self.anneal(fine, x, split..p.steps, eval, &mut rng, &mut scratch)
+            .pose
+    }
+
+    /// Greedy refinement of a chain's result: local moves with shrinking bandwidths, kept only
+    /// when they raise the score on (up to `model_points`, evenly spread) model particles.
+    fn refine(&self, start: &Pose, chain: usize) -> Pose {
+        let p = self.params;
+        let mut rng = Rng::stream(p.seed ^ 0x0DDB_A11_5EED_0002, chain as u64);
+        let m = self.model.len();
+        let eval: Vec<u32> = (0..m as u32)
+            .step_by((m / p.model_points.max(1)).max(1))
+            .collect();
+        let (scene, scoring) = (
+            &self.levels[self.levels.len() - 1].0,
+            &self.levels[self.levels.len() - 1].1,
+        );
         let (pt1, pr1) = (p.local_position.1, p.local_orientation.1);
-        let (scene, scoring) = (&self.levels[fine].0, &self.levels[fine].1);
+        let mut best = (*start, score(self.model, scene, start, &eval, scoring));
         for step in 0..p.refine_steps {
             let f = step as f64 / p.refine_steps as f64;
             let y = self.local(
-                &best.pose,
+                &best.0,
                 pt1 * (0.2f64).powf(f),
                 pr1 * (0.2f64).powf(f),
                 &mut rng,
             );
-            let sy = score(self.model, scene, &y, eval, scoring);
-            if sy > best.score {
-                best = ChainResult { pose: y, score: sy };
+            let sy = score(self.model, scene, &y, &eval, scoring);
+            if sy > best.1 {
+                best = (y, sy);
             }
         }
-        best
+        best.0
     }
 
     /// Metropolis–Hastings with delayed acceptance over `steps` (indices into the whole chain,
@@ -773,26 +793,37 @@ pub fn estimate_pose(
     let mut ctx = Context::new(model, scene, params, diam);
     ctx.build_pool();
     let all: Vec<u32> = (0..model.len() as u32).collect();
-    let mut chains: Vec<ChainResult> = parallel::install(|| {
+    let scoring = &ctx.levels[ctx.levels.len() - 1].1;
+    let rescore = |pose: Pose| ChainResult {
+        pose,
+        score: score(model, scene, &pose, &all, scoring),
+    };
+    let mut chains: Vec<(usize, ChainResult)> = parallel::install(|| {
         (0..params.chains)
             .into_par_iter()
-            .map(|c| {
-                let r = ctx.run_chain(c);
-                ChainResult {
-                    pose: r.pose,
-                    score: score(
-                        model,
-                        scene,
-                        &r.pose,
-                        &all,
-                        &ctx.levels[ctx.levels.len() - 1].1,
-                    ),
-                }
-            })
+            .map(|c| (c, rescore(ctx.run_chain(c))))
             .collect()
     });
-    chains.sort_by(|a, b| b.score.total_cmp(&a.score));
-    Ok(PoseEstimate { chains })
+    chains.sort_by(|a, b| b.1.score.total_cmp(&a.1.score).then(a.0.cmp(&b.0)));
+    // Chains mostly agree: refining the best few is as good as refining all, and cheaper.
+    if params.refine_steps > 0 {
+        let top = chains.len().min(REFINED_CHAINS);
+        let refined: Vec<ChainResult> = parallel::install(|| {
+            chains[..top]
+                .par_iter()
+                .map(|(c, r)| rescore(ctx.refine(&r.pose, *c)))
+                .collect()
+        });
+        for (slot, r) in chains.iter_mut().zip(refined) {
+            if r.score > slot.1.score {
+                slot.1 = r;
+            }
+        }
+        chains.sort_by(|a, b| b.1.score.total_cmp(&a.1.score).then(a.0.cmp(&b.0)));
+    }
+    Ok(PoseEstimate {
+        chains: chains.into_iter().map(|(_, r)| r).collect(),
+    })
 }
 
 #[cfg(test)]
