@@ -7,8 +7,9 @@
 
 use crate::rotation::Vec3;
 
-/// Points per leaf: small enough to prune, large enough to amortise the traversal.
-pub const LEAF_SIZE: usize = 16;
+/// Points per leaf: small enough to prune, large enough to amortise the traversal (the leaf loop
+/// is vectorised, so larger leaves than usual pay: 32 measured best for 10⁴–10⁵ particles).
+pub const LEAF_SIZE: usize = 32;
 const NO_CHILD: u32 = u32::MAX;
 
 #[derive(Debug, Clone)]
