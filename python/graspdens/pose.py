@@ -10,7 +10,8 @@ MCMC with parallel chains in the Rust core. Two presets:
   particle contributes ``min(s(x)/s_sat, 1)``, ``s_sat`` half the scene's median self-density, so
   the score is the fraction of the model the scene supports and dense clutter cannot outweigh a
   partly seen object), delayed acceptance on a 48-particle screen, 300 particles per score,
-  2 000 steps per chain and a greedy refinement.
+  600 steps per chain, a greedy refinement of the two best chains and a point-to-plane ICP
+  polish of the best pose.
 
 Every preset value can be overridden by keyword (``steps=``, ``model_points=``, …). Results are
 identical for a seed whatever the number of threads.
@@ -29,7 +30,7 @@ from .density import R3S2Density, _seed, as_rows
 __all__ = ["PoseEstimate", "Recognition", "estimate_pose", "point_pair_hypotheses", "pose_scores", "recognize"]
 
 _OVERRIDES = {"steps", "model_points", "screen_points", "independent_fraction", "temperature", "anneal_fraction",
-              "local_position", "local_orientation", "proposals", "refine_steps", "saturation", "coarse_factor", "coarse_fraction", "anchors", "pool_size", "viewpoint", "free_space_weight"}
+              "local_position", "local_orientation", "proposals", "refine_steps", "saturation", "coarse_factor", "coarse_fraction", "anchors", "pool_size", "viewpoint", "free_space_weight", "icp_iterations"}
 
 
 @dataclass(frozen=True)

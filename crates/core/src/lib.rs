@@ -14,6 +14,7 @@
 pub mod error;
 pub mod correlation;
 pub mod density;
+pub mod icp;
 pub mod kdtree;
 pub mod kernel;
 pub mod manifold;

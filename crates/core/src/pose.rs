@@ -79,6 +79,9 @@ pub struct PoseSearch {
     /// sensor saw empty (`free_space_weight` each); `None`: no free-space reasoning.
     pub viewpoint: Option<Vec3>,
     pub free_space_weight: f64,
+    /// Point-to-plane ICP iterations polishing the best pose (0: none), pairs within
+    /// 2.5 scene position bandwidths.
+    pub icp_iterations: usize,
     pub seed: u64,
 }
 
@@ -112,6 +115,7 @@ impl PoseSearch {
             pool_size: 0,
             viewpoint: None,
             free_space_weight: 0.0,
+            icp_iterations: 0,
             seed,
         }
     }
@@ -134,6 +138,7 @@ impl PoseSearch {
             anchors: 600,
             pool_size: 64,
             free_space_weight: 1.0,
+            icp_iterations: 10,
             ..PoseSearch::reference(model_len, diameter, scene_bandwidth, seed)
         }
     }
@@ -820,6 +825,36 @@ pub fn estimate_pose(
             }
         }
         chains.sort_by(|a, b| b.1.score.total_cmp(&a.1.score).then(a.0.cmp(&b.0)));
+    }
+    // ICP polish of the best pose, kept unless it lowers the score by more than 2 % (the
+    // saturated score hardly sees sub-bandwidth gains; geometry does).
+    if params.icp_iterations > 0 {
+        let mp = model.positions();
+        let sub: Vec<Vec3> = mp
+            .iter()
+            .step_by((mp.len() / 500).max(1))
+            .copied()
+            .collect();
+        let best = chains[0].1;
+        let polished = crate::icp::point_to_plane(
+            &sub,
+            scene.positions(),
+            scene.orientations(),
+            &ctx.scene_tree,
+            best.pose,
+            2.5 * scene.kernel().sigma_t,
+            params.icp_iterations,
+        );
+        let r = rescore(polished);
+        if std::env::var_os("GD_PROBE").is_some() {
+            eprintln!(
+                "icp {:?} -> {:?} score {} -> {}",
+                best.pose.t, polished.t, best.score, r.score
+            );
+        }
+        if r.score >= 0.98 * best.score {
+            chains[0].1 = r;
+        }
     }
     Ok(PoseEstimate {
         chains: chains.into_iter().map(|(_, r)| r).collect(),

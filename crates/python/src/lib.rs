@@ -259,7 +259,7 @@ fn voxel_labels<'py>(
 #[pyfunction]
 #[pyo3(signature = (model, scene, *, preset, seed, chains=None, steps=None, model_points=None, screen_points=None,
                     independent_fraction=None, temperature=None, anneal_fraction=None, local_position=None,
-                    local_orientation=None, proposals=None, refine_steps=None, saturation=None, coarse_factor=None, coarse_fraction=None, anchors=None, pool_size=None, viewpoint=None, free_space_weight=None))]
+                    local_orientation=None, proposals=None, refine_steps=None, saturation=None, coarse_factor=None, coarse_fraction=None, anchors=None, pool_size=None, viewpoint=None, free_space_weight=None, icp_iterations=None))]
 #[allow(clippy::too_many_arguments)]
 fn estimate_pose<'py>(
     py: Python<'py>,
@@ -285,6 +285,7 @@ fn estimate_pose<'py>(
     pool_size: Option<usize>,
     viewpoint: Option<[f64; 3]>,
     free_space_weight: Option<f64>,
+    icp_iterations: Option<usize>,
 ) -> PyResult<(Bound<'py, PyArray2<f64>>, Bound<'py, PyArray1<f64>>)> {
     use core::pose::{PoseSearch, Proposals};
     let (m, s) = (&model.inner, &scene.inner);
@@ -349,6 +350,9 @@ fn estimate_pose<'py>(
     }
     if let Some(v) = free_space_weight {
         p.free_space_weight = v;
+    }
+    if let Some(v) = icp_iterations {
+        p.icp_iterations = v;
     }
     if let Some(v) = proposals {
         p.proposals = match v {

@@ -1,0 +1,138 @@
+//! Point-to-plane ICP (Chen & Medioni 1992), the final polish of a pose estimate.
+//!
+//! Each iteration pairs every moved model point `p = x(m)` with its nearest scene point `s`
+//! (within `max_distance` metres) and minimises `Σ ((p − s)·n_s)²` over a small motion
+//! `(ω, v)` applied in the scene frame, `p ↦ p + ω × p + v` (Gauss–Newton on the linearised
+//! residuals: rows `[p × n, n]`). Scene normals are axial; the squared residual ignores their sign.
+
+use crate::kdtree::KdTree;
+use crate::rotation::{self, Pose, Vec3};
+
+/// Solve the 6 × 6 system `a x = b` by Gaussian elimination with partial pivoting; `None` when
+/// it is (numerically) singular, i.e. the matched points do not constrain every direction.
+fn solve6(mut a: [[f64; 6]; 6], mut b: [f64; 6]) -> Option<[f64; 6]> {
+    let scale = (0..6)
+        .map(|i| a[i][i].abs())
+        .fold(0.0, f64::max)
+        .max(1e-300);
+    for col in 0..6 {
+        let piv = (col..6).max_by(|&i, &j| a[i][col].abs().total_cmp(&a[j][col].abs()))?;
+        if a[piv][col].abs() < 1e-12 * scale {
+            return None;
+        }
+        a.swap(col, piv);
+        b.swap(col, piv);
+        for row in col + 1..6 {
+            let f = a[row][col] / a[col][col];
+            for k in col..6 {
+                a[row][k] -= f * a[col][k];
+            }
+            b[row] -= f * b[col];
+        }
+    }
+    let mut x = [0.0; 6];
+    for row in (0..6).rev() {
+        let s: f64 = (row + 1..6).map(|k| a[row][k] * x[k]).sum();
+        x[row] = (b[row] - s) / a[row][row];
+    }
+    Some(x)
+}
+
+/// Polish `x0` aligning `model` points onto the scene (`tree` built on `scene`, with `normals`).
+/// Stops after `iterations`, when fewer than 6 pairs are found, or when the step is below 1 µm
+/// and 1 µrad.
+pub fn point_to_plane(
+    model: &[Vec3],
+    scene: &[Vec3],
+    normals: &[Vec3],
+    tree: &KdTree,
+    x0: Pose,
+    max_distance: f64,
+    iterations: usize,
+) -> Pose {
+    let mut x = x0;
+    let max2 = max_distance * max_distance;
+    let mut nn = Vec::with_capacity(1);
+    for _ in 0..iterations {
+        let mut a = [[0.0; 6]; 6];
+        let mut b = [0.0; 6];
+        let mut pairs = 0;
+        for m in model {
+            let p = x.apply(m);
+            tree.k_nearest(scene, &p, 1, &mut nn);
+            let Some(&(d2, j)) = nn.first() else { continue };
+            if d2 > max2 {
+                continue;
+            }
+            let (s, n) = (&scene[j as usize], &normals[j as usize]);
+            let r = rotation::dot3(&rotation::sub3(&p, s), n);
+            let c = rotation::cross(&p, n);
+            let row = [c[0], c[1], c[2], n[0], n[1], n[2]];
+            for i in 0..6 {
+                for k in 0..6 {
+                    a[i][k] += row[i] * row[k];
+                }
+                b[i] -= row[i] * r;
+            }
+            pairs += 1;
+        }
+        if pairs < 6 {
+            break;
+        }
+        let Some(d) = solve6(a, b) else { break };
+        let w = [d[0], d[1], d[2]];
+        let angle = rotation::norm3(&w);
+        let dq = if angle > 0.0 {
+            rotation::from_axis_angle(&rotation::scale3(&w, 1.0 / angle), angle)
+        } else {
+            [1.0, 0.0, 0.0, 0.0]
+        };
+        let step = Pose {
+            t: [d[3], d[4], d[5]],
+            q: dq,
+        };
+        x = step.compose(&x);
+        x.q = rotation::normalize4(&x.q);
+        if angle < 1e-6 && rotation::norm3(&step.t) < 1e-6 {
+            break;
+        }
+    }
+    x
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng::Rng;
+
+    #[test]
+    fn converges_on_a_slightly_moved_ellipsoid() {
+        let mut rng = Rng::stream(8, 0);
+        let mut pts = Vec::new();
+        let mut nor = Vec::new();
+        for _ in 0..4000 {
+            let v = rotation::normalize3(&[rng.normal(), rng.normal(), rng.normal()]);
+            pts.push([0.06 * v[0], 0.04 * v[1], 0.025 * v[2]]);
+            nor.push(rotation::normalize3(&[
+                v[0] / 0.06,
+                v[1] / 0.04,
+                v[2] / 0.025,
+            ]));
+        }
+        let truth = Pose {
+            t: [0.1, 0.0, 0.3],
+            q: rotation::normalize4(&[0.9, 0.1, 0.3, -0.2]),
+        };
+        let scene: Vec<Vec3> = pts.iter().map(|p| truth.apply(p)).collect();
+        let normals: Vec<Vec3> = nor.iter().map(|n| rotation::rotate(&truth.q, n)).collect();
+        let tree = KdTree::build(&scene);
+        let off = Pose {
+            t: [0.003, -0.002, 0.002],
+            q: rotation::from_axis_angle(&rotation::normalize3(&[1.0, 1.0, 0.0]), 0.04),
+        };
+        let start = off.compose(&truth);
+        let got = point_to_plane(&pts[..800], &scene, &normals, &tree, start, 0.01, 30);
+        assert!(rotation::norm3(&rotation::sub3(&got.t, &truth.t)) < 5e-4);
+        assert!(rotation::rotation_distance(&got.q, &truth.q) < 5e-3);
+    }
+}
