@@ -846,12 +846,6 @@ pub fn estimate_pose(
             params.icp_iterations,
         );
         let r = rescore(polished);
-        if std::env::var_os("GD_PROBE").is_some() {
-            eprintln!(
-                "icp {:?} -> {:?} score {} -> {}",
-                best.pose.t, polished.t, best.score, r.score
-            );
-        }
         if r.score >= 0.98 * best.score {
             chains[0].1 = r;
         }
