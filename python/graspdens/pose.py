@@ -30,7 +30,7 @@ from .density import R3S2Density, _seed, as_rows
 __all__ = ["PoseEstimate", "Recognition", "estimate_pose", "point_pair_hypotheses", "pose_scores", "recognize"]
 
 _OVERRIDES = {"steps", "model_points", "screen_points", "independent_fraction", "temperature", "anneal_fraction",
-              "local_position", "local_orientation", "proposals", "refine_steps", "saturation", "coarse_factor", "coarse_fraction", "anchors", "pool_size", "viewpoint", "free_space_weight", "icp_iterations"}
+              "local_position", "local_orientation", "proposals", "refine_steps", "saturation", "anchors", "pool_size", "viewpoint", "free_space_weight", "icp_iterations"}
 
 
 @dataclass(frozen=True)

@@ -23,7 +23,6 @@
 use crate::correlation::Alignment;
 use crate::density::{EvalMethod, R3S2Density};
 use crate::kdtree::KdTree;
-use crate::kernel::Kernel;
 use crate::manifold::{Direction, Orientation};
 use crate::parallel;
 use crate::ppf::{PpfModel, PpfParams};
@@ -66,10 +65,6 @@ pub struct PoseSearch {
     /// Robust scoring: each model particle contributes `min(s(x)/s_sat, 1)` with `s_sat` this
     /// fraction of the scene's median self-density (0: the plain cross-correlation).
     pub saturation: f64,
-    /// Coarse-to-fine: the first `coarse_fraction` of each chain scores against the scene with
-    /// bandwidths × `coarse_factor` (orientation × its square root); `coarse_factor ≤ 1`: off.
-    pub coarse_factor: f64,
-    pub coarse_fraction: f64,
     /// Point-pair voting from `anchors` scene reference points (spread evenly over the scene)
     /// makes hypotheses; the `pool_size` best-scoring ones start the chains and are the
     /// independent proposals (0: votes from a random reference point at each proposal).
@@ -109,8 +104,6 @@ impl PoseSearch {
             proposals: Proposals::SinglePoint,
             refine_steps: 0,
             saturation: 0.0,
-            coarse_factor: 1.0,
-            coarse_fraction: 0.0,
             anchors: 0,
             pool_size: 0,
             viewpoint: None,
@@ -133,8 +126,6 @@ impl PoseSearch {
             proposals: Proposals::PointPairs,
             refine_steps: 300,
             saturation: 0.5,
-            coarse_factor: 1.0,
-            coarse_fraction: 0.0,
             anchors: 600,
             pool_size: 64,
             free_space_weight: 1.0,
@@ -171,13 +162,6 @@ impl PoseSearch {
                     "{name} bandwidths must be positive, got ({a}, {b})"
                 ));
             }
-        }
-        if !(self.coarse_factor.is_finite() && self.coarse_factor > 0.0)
-            || !(0.0..=1.0).contains(&self.coarse_fraction)
-        {
-            return Err(crate::invalid!(
-                "coarse_factor must be > 0 and coarse_fraction in [0, 1]"
-            ));
         }
         if let Some(v) = self.viewpoint {
             if v.iter().any(|c| !c.is_finite()) {
@@ -356,8 +340,8 @@ struct Context<'a> {
     model: &'a R3S2Density,
     scene: &'a R3S2Density,
     params: &'a PoseSearch,
-    /// Scene densities scored against, coarse to fine, with their scoring (the last: the scene).
-    levels: Vec<(R3S2Density, Scoring)>,
+    /// How poses are scored against the scene.
+    scoring: Scoring,
     centroid: Vec3,
     scene_tree: KdTree,
     ppf: Option<PpfModel>,
@@ -378,24 +362,9 @@ impl<'a> Context<'a> {
             centroid = rotation::add3(&centroid, p);
         }
         let centroid = rotation::scale3(&centroid, 1.0 / mp.len() as f64);
-        let mut levels = Vec::new();
-        if params.coarse_factor > 1.0 {
-            let k = scene.kernel();
-            let coarse = Kernel::new(
-                k.kind,
-                k.sigma_t * params.coarse_factor,
-                (k.sigma_r * params.coarse_factor.sqrt()).min(std::f64::consts::PI),
-                k.cutoff,
-            )
-            .expect("bandwidths scaled from valid ones");
-            let blurred = scene.with_kernel(coarse);
-            let scoring = Scoring::robust(&blurred, params.saturation)
-                .with_free_space(free_space(scene, params), params.free_space_weight);
-            levels.push((blurred, scoring));
-        }
         let scoring = Scoring::robust(scene, params.saturation)
             .with_free_space(free_space(scene, params), params.free_space_weight);
-        levels.push((scene.clone(), scoring));
+
         let ppf = (params.proposals == Proposals::PointPairs).then(|| {
             // Deterministic subsets keep the table small: ≤ 1500 references, ≤ 200 partners.
             let refs: Vec<usize> = (0..mp.len()).step_by((mp.len() / 1500).max(1)).collect();
@@ -412,7 +381,7 @@ impl<'a> Context<'a> {
             model,
             scene,
             params,
-            levels,
+            scoring,
             centroid,
             scene_tree: KdTree::build(scene.positions()),
             ppf,
@@ -511,10 +480,7 @@ impl<'a> Context<'a> {
         let screen: Vec<u32> = (0..m)
             .step_by(((m as usize) / POOL_SCREEN_POINTS).max(1))
             .collect();
-        let (scene, scoring) = (
-            &self.levels[self.levels.len() - 1].0,
-            &self.levels[self.levels.len() - 1].1,
-        );
+        let (scene, scoring) = (self.scene, &self.scoring);
         let this = &*self;
         let mut hyps: Vec<(f64, usize, Pose)> = parallel::install(|| {
             anchors
@@ -588,23 +554,7 @@ impl<'a> Context<'a> {
         } else {
             self.pool[chain % self.pool.len()]
         };
-        // Coarse-to-fine: the first part of the chain scores against a blurred scene, where an
-        // approximate hypothesis (a vote is a few degrees off) already scores well; the rest
-        // against the scene itself, starting from the coarse phase's best pose.
-        let split = if self.levels.len() > 1 {
-            (p.coarse_fraction * p.steps as f64) as usize
-        } else {
-            0
-        };
-        let mut x = x0;
-        if split > 0 {
-            x = self
-                .anneal(0, x, 0..split, eval, &mut rng, &mut scratch)
-                .pose;
-        }
-        let fine = self.levels.len() - 1;
-        self.anneal(fine, x, split..p.steps, eval, &mut rng, &mut scratch)
-            .pose
+        self.anneal(x0, eval, &mut rng, &mut scratch).pose
     }
 
     /// Greedy refinement of a chain's result: local moves with shrinking bandwidths, kept only
@@ -616,10 +566,7 @@ impl<'a> Context<'a> {
         let eval: Vec<u32> = (0..m as u32)
             .step_by((m / p.model_points.max(1)).max(1))
             .collect();
-        let (scene, scoring) = (
-            &self.levels[self.levels.len() - 1].0,
-            &self.levels[self.levels.len() - 1].1,
-        );
+        let (scene, scoring) = (self.scene, &self.scoring);
         let (pt1, pr1) = (p.local_position.1, p.local_orientation.1);
         let mut best = (*start, score(self.model, scene, start, &eval, scoring));
         for step in 0..p.refine_steps {
@@ -638,19 +585,11 @@ impl<'a> Context<'a> {
         best.0
     }
 
-    /// Metropolis–Hastings with delayed acceptance over `steps` (indices into the whole chain,
-    /// which set temperature and bandwidths) against scene level `level`; returns the best state.
-    fn anneal(
-        &self,
-        level: usize,
-        x0: Pose,
-        steps: std::ops::Range<usize>,
-        eval: &[u32],
-        rng: &mut Rng,
-        scratch: &mut Scratch,
-    ) -> ChainResult {
+    /// Metropolis–Hastings with delayed acceptance from `x0` over the chain's steps (which set
+    /// temperature and bandwidths); returns the best state.
+    fn anneal(&self, x0: Pose, eval: &[u32], rng: &mut Rng, scratch: &mut Scratch) -> ChainResult {
         let p = self.params;
-        let (scene, scoring) = (&self.levels[level].0, &self.levels[level].1);
+        let (scene, scoring) = (self.scene, &self.scoring);
         let n = eval.len();
         let n1 = p.screen_points.min(n);
         let mut x = x0;
@@ -666,7 +605,7 @@ impl<'a> Context<'a> {
         let mut best = ChainResult { pose: x, score: s };
         let (t0, t1) = p.temperature;
         let ((pt0, pt1), (pr0, pr1)) = (p.local_position, p.local_orientation);
-        for step in steps {
+        for step in 0..p.steps {
             let f = step as f64 / p.steps as f64;
             let temp = if f < p.anneal_fraction && p.anneal_fraction > 0.0 {
                 t0 * (t1 / t0).powf(f / p.anneal_fraction)
@@ -798,7 +737,7 @@ pub fn estimate_pose(
     let mut ctx = Context::new(model, scene, params, diam);
     ctx.build_pool();
     let all: Vec<u32> = (0..model.len() as u32).collect();
-    let scoring = &ctx.levels[ctx.levels.len() - 1].1;
+    let scoring = &ctx.scoring;
     let rescore = |pose: Pose| ChainResult {
         pose,
         score: score(model, scene, &pose, &all, scoring),

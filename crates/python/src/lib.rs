@@ -259,7 +259,7 @@ fn voxel_labels<'py>(
 #[pyfunction]
 #[pyo3(signature = (model, scene, *, preset, seed, chains=None, steps=None, model_points=None, screen_points=None,
                     independent_fraction=None, temperature=None, anneal_fraction=None, local_position=None,
-                    local_orientation=None, proposals=None, refine_steps=None, saturation=None, coarse_factor=None, coarse_fraction=None, anchors=None, pool_size=None, viewpoint=None, free_space_weight=None, icp_iterations=None))]
+                    local_orientation=None, proposals=None, refine_steps=None, saturation=None, anchors=None, pool_size=None, viewpoint=None, free_space_weight=None, icp_iterations=None))]
 #[allow(clippy::too_many_arguments)]
 fn estimate_pose<'py>(
     py: Python<'py>,
@@ -279,8 +279,6 @@ fn estimate_pose<'py>(
     proposals: Option<&str>,
     refine_steps: Option<usize>,
     saturation: Option<f64>,
-    coarse_factor: Option<f64>,
-    coarse_fraction: Option<f64>,
     anchors: Option<usize>,
     pool_size: Option<usize>,
     viewpoint: Option<[f64; 3]>,
@@ -332,12 +330,6 @@ fn estimate_pose<'py>(
     }
     if let Some(v) = saturation {
         p.saturation = v;
-    }
-    if let Some(v) = coarse_factor {
-        p.coarse_factor = v;
-    }
-    if let Some(v) = coarse_fraction {
-        p.coarse_fraction = v;
     }
     if let Some(v) = anchors {
         p.anchors = v;
