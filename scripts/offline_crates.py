@@ -198,7 +198,7 @@ def main() -> None:
             say("crates.io is reachable: cargo fetches crates itself, nothing to do")
             return
     if shutil.which("cargo") is None:
-        fail("cargo is not on PATH: install Rust (>= 1.80) first")
+        fail("cargo is not on PATH: install Rust (>= 1.83) first")
     for tool in ("apt-get", "apt-cache", "dpkg-deb"):
         if shutil.which(tool) is None:
             fail(f"crates.io is unreachable and `{tool}` is missing: this fallback needs a Debian-like system")
