@@ -32,6 +32,7 @@ from ._lzf import lzf_decompress
 __all__ = [
     "SUSPICIOUS_DIAGONAL_M",
     "PointCloud",
+    "read_segments",
     "UnitsWarning",
     "read_mesh",
     "read_nuklei_txt",
@@ -624,6 +625,22 @@ def read_nuklei_txt(path, *, units: str = "mm") -> np.ndarray:
             raise ValueError(f"{p}: row {i + 1}: {kind} has norm {norm[i]:.6g}, not 1")
         out[:, 3:] = rot / norm[:, None]
     return out
+
+
+def read_segments(path, *, units: str = "m") -> np.ndarray:
+    """Read 3-D line segments, one per row ``x1 y1 z1 x2 y2 z2`` (whitespace or commas, ``#``
+    comments), as a ``(k, 2, 3)`` array of end points in metres (``units`` of the file: "m",
+    "cm" or "mm"). For edge models: :func:`graspdens.visual.segment_model`.
+    """
+    p = _check_path(path)
+    scale, _, _ = _unit_scale(units)
+    table = _read_table(p)
+    if table.shape[1] != 6:
+        raise ValueError(f"{p}: {table.shape[1]} columns per row; a segment file has 6 (x1 y1 z1 x2 y2 z2)")
+    bad = ~np.isfinite(table).all(axis=1)
+    if bad.any():
+        raise ValueError(f"{p}: row {int(np.flatnonzero(bad)[0]) + 1} has a non-finite value")
+    return (table * scale).reshape(-1, 2, 3)
 
 
 # ----------------------------------------------------------------------------- dispatch, meshes

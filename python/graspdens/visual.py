@@ -40,6 +40,7 @@ __all__ = [
     "estimate_normals",
     "mesh_surface_model",
     "scene_model",
+    "segment_model",
     "segment_plane",
     "surface_model",
     "voxel_downsample",
@@ -384,10 +385,34 @@ def edge_model(mesh, *, feature_angle: float = math.radians(30.0), spacing: floa
     seg = feature_edges(m, feature_angle, boundary=boundary)
     if len(seg) == 0:
         raise ValueError(f"the mesh has no edges sharper than {math.degrees(feature_angle):.1f} degrees")
+    return segment_model(seg, spacing=spacing, position_bandwidth=position_bandwidth,
+                         orientation_bandwidth=orientation_bandwidth)
+
+
+def segment_model(segments: ArrayLike, *, spacing: float | None = None, position_bandwidth: float | None = None,
+                  orientation_bandwidth: float = DEFAULT_ORIENTATION_BANDWIDTH) -> R3S2Density:
+    """Edge visual model from 3-D line segments ``(k, 2, 3)`` (metres) — e.g. edges detected in
+    images and triangulated, read with :func:`graspdens.io.read_segments`: particles every
+    ``spacing`` metres along each segment, direction = its tangent (axial), each weighted by the
+    length it stands for. ``spacing`` defaults to ``diameter / 40`` of the segments' end points,
+    ``σ_t`` to the spacing.
+    """
+    try:
+        seg = np.asarray(segments, dtype=np.float64)
+    except (TypeError, ValueError) as e:
+        raise TypeError(f"segments must be an array of numbers: {e}") from None
+    if seg.ndim != 3 or seg.shape[1:] != (2, 3):
+        raise ValueError(f"segments must have shape (k, 2, 3) [end points], got {seg.shape}")
+    if not np.all(np.isfinite(seg)):
+        raise ValueError("segments contain NaN or infinite coordinates")
     a, b = seg[:, 0], seg[:, 1]
     length = np.linalg.norm(b - a, axis=1)
     keep = length > 0
+    if not keep.any():
+        raise ValueError("every segment has zero length: no edge direction to model")
     a, b, length = a[keep], b[keep], length[keep]
+    ends = np.vstack([a, b])
+    spacing = default_voxel(cloud_diameter(ends)) if spacing is None else _positive(spacing, "spacing")
     count = np.maximum(1, np.rint(length / spacing)).astype(np.intp)
     owner = np.repeat(np.arange(len(a)), count)
     # Position of each particle along its segment: (j + 1/2) / count, j = 0 … count − 1.
