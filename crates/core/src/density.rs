@@ -50,10 +50,8 @@ impl EvalMethod {
 /// Particles in kd-tree order, structure-of-arrays, for cache-friendly radius queries whose inner
 /// loop the compiler vectorises.
 #[derive(Debug, Clone)]
-struct TreeView<O: Orientation> {
+struct TreeView {
     tree: KdTree,
-    positions: Vec<Vec3>,
-    orientations: Vec<O::Value>,
     weights: Vec<f64>,
     /// Columns x, y, z, then four orientation components (the fourth zero on S²).
     columns: Vec<Vec<f64>>,
@@ -67,7 +65,7 @@ pub struct Density<O: Orientation> {
     weights: Vec<f64>,
     cumulative: Vec<f64>,
     kernel: Kernel<O>,
-    tree: OnceLock<TreeView<O>>,
+    tree: OnceLock<TreeView>,
 }
 
 /// Numbers per row for this orientation space: 3 + D.
@@ -175,31 +173,22 @@ impl<O: Orientation> Density<O> {
         )
     }
 
-    fn tree_view(&self) -> &TreeView<O> {
+    fn tree_view(&self) -> &TreeView {
         self.tree.get_or_init(|| {
             let tree = KdTree::build(&self.positions);
             let order = tree.order();
-            let positions: Vec<Vec3> = order.iter().map(|&i| self.positions[i as usize]).collect();
-            let orientations: Vec<O::Value> = order
-                .iter()
-                .map(|&i| self.orientations[i as usize])
-                .collect();
-            let mut columns: Vec<Vec<f64>> = (0..3)
-                .map(|k| positions.iter().map(|p| p[k]).collect())
-                .collect();
-            let mut buf = [0.0; 4];
-            // Always four orientation columns (zeros in the fourth for S²): one branch-free loop.
-            let mut ocols = vec![Vec::with_capacity(positions.len()); 4];
-            for o in &orientations {
+            // x, y, z, then always four orientation columns (zeros in the fourth on S²), so the
+            // query loops are branch-free.
+            let mut columns = vec![Vec::with_capacity(order.len()); 7];
+            for &i in order {
+                let (p, o) = (&self.positions[i as usize], &self.orientations[i as usize]);
+                let mut buf = [0.0; 4];
                 O::write(o, &mut buf);
-                for (k, col) in ocols.iter_mut().enumerate() {
-                    col.push(if k < O::DIM { buf[k] } else { 0.0 });
+                for (k, col) in columns.iter_mut().enumerate() {
+                    col.push(if k < 3 { p[k] } else { buf[k - 3] });
                 }
             }
-            columns.extend(ocols);
             TreeView {
-                positions,
-                orientations,
                 weights: order.iter().map(|&i| self.weights[i as usize]).collect(),
                 columns,
                 tree,
@@ -283,15 +272,25 @@ impl<O: Orientation> Density<O> {
                     }
                 });
             }
-            KernelKind::Nuklei => view.tree.for_each_leaf_near(p, r2, |start, end| {
-                for i in start..end {
-                    let q = &view.positions[i];
-                    let d2 = (q[0] - p[0]).powi(2) + (q[1] - p[1]).powi(2) + (q[2] - p[2]).powi(2);
-                    if d2 < r2 {
-                        sum += view.weights[i] * k.value(d2, O::dot(&view.orientations[i], o));
+            KernelKind::Nuklei => {
+                let mut ob = [0.0; 4];
+                O::write(o, &mut ob);
+                let c = &view.columns;
+                view.tree.for_each_leaf_near(p, r2, |start, end| {
+                    for i in start..end {
+                        let d2 = (c[0][i] - p[0]).powi(2)
+                            + (c[1][i] - p[1]).powi(2)
+                            + (c[2][i] - p[2]).powi(2);
+                        if d2 < r2 {
+                            let dot = c[3][i] * ob[0]
+                                + c[4][i] * ob[1]
+                                + c[5][i] * ob[2]
+                                + c[6][i] * ob[3];
+                            sum += view.weights[i] * k.value(d2, dot);
+                        }
                     }
-                }
-            }),
+                })
+            }
         }
         sum
     }

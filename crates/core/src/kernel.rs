@@ -155,23 +155,6 @@ impl<O: Orientation> Kernel<O> {
         }
     }
 
-    /// Truncated unnormalised kernel value (Eq. 2.21), zero where the exponent is below `−c²/2`.
-    #[inline(always)]
-    pub fn value_truncated(&self, d2: f64, dot: f64) -> f64 {
-        let a = dot.abs().min(1.0);
-        match self.kind {
-            KernelKind::Gaussian => {
-                let e = -d2 * self.inv_two_sigma2 - self.kappa * (1.0 - a);
-                if e < self.min_exponent {
-                    0.0
-                } else {
-                    e.exp() * (1.0 + self.far_lobe(a))
-                }
-            }
-            KernelKind::Nuklei => self.nuklei(d2, a),
-        }
-    }
-
     /// Gaussian only: the exponent `−d²/(2σ_t²) − κ(1−a)` of the near lobe, and whether it is
     /// kept by truncation. Cheap and branch-free, so a tree query can test every candidate of a
     /// leaf with it before computing any exponential.

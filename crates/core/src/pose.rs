@@ -252,30 +252,25 @@ impl Scoring {
         }
     }
 
-    /// `(support, count)` of one moved model particle at `x` with scene density `v`: its
-    /// (saturated) density, minus the penalty where a view says the space is empty.
+    /// Contribution of one moved model particle at `x` with scene density `v`: its (saturated)
+    /// density, minus the penalty where a view says the space is empty.
     #[inline]
-    fn contribution(&self, v: f64, x: &Vec3) -> (f64, f64) {
+    fn contribution(&self, v: f64, x: &Vec3) -> f64 {
         let c = if self.s_sat > 0.0 {
             (v / self.s_sat).min(1.0)
         } else {
             v
         };
         match &self.free_space {
-            Some(fs) if fs.classify(x) == Seen::Free => (c - self.free_space_weight, 1.0),
-            _ => (c, 1.0),
+            Some(fs) if fs.classify(x) == Seen::Free => c - self.free_space_weight,
+            _ => c,
         }
-    }
-
-    /// Score from summed `(support, count)` over `n` particles: the mean support.
-    #[inline]
-    pub fn combine(&self, (support, _count): (f64, f64), n: usize) -> f64 {
-        support / n.max(1) as f64
     }
 }
 
-/// Score of pose `x` over the model particles `idx` — with [`Scoring::PLAIN`], the Monte Carlo
-/// cross-correlation of Eq. 2.25 with the model particles as draws (unnormalised scene density).
+/// Score of pose `x` over the model particles `idx`: their mean contribution — with
+/// [`Scoring::PLAIN`], the Monte Carlo cross-correlation of Eq. 2.25 with the model particles
+/// as draws (unnormalised scene density).
 pub fn score(
     model: &R3S2Density,
     scene: &R3S2Density,
@@ -283,10 +278,10 @@ pub fn score(
     idx: &[u32],
     scoring: &Scoring,
 ) -> f64 {
-    scoring.combine(partial_sum(model, scene, x, idx, scoring), idx.len())
+    mean(partial_sum(model, scene, x, idx, scoring), idx.len())
 }
 
-/// Summed `(support, expected)` of the model particles `idx` moved by `x`.
+/// Summed contributions of the model particles `idx` moved by `x`.
 #[inline]
 fn partial_sum(
     model: &R3S2Density,
@@ -294,22 +289,23 @@ fn partial_sum(
     x: &Pose,
     idx: &[u32],
     scoring: &Scoring,
-) -> (f64, f64) {
+) -> f64 {
     let (mp, mo) = (model.positions(), model.orientations());
-    idx.iter().fold((0.0, 0.0), |acc, &i| {
-        let i = i as usize;
-        let p = x.apply(&mp[i]);
-        let (s, e) = scoring.contribution(
-            scene.value_at(&p, &Direction::transform(x, &mo[i]), EvalMethod::Tree),
-            &p,
-        );
-        (acc.0 + s, acc.1 + e)
-    })
+    idx.iter()
+        .map(|&i| {
+            let i = i as usize;
+            let p = x.apply(&mp[i]);
+            scoring.contribution(
+                scene.value_at(&p, &Direction::transform(x, &mo[i]), EvalMethod::Tree),
+                &p,
+            )
+        })
+        .sum()
 }
 
 #[inline]
-fn add2(a: (f64, f64), b: (f64, f64)) -> (f64, f64) {
-    (a.0 + b.0, a.1 + b.1)
+fn mean(sum: f64, n: usize) -> f64 {
+    sum / n.max(1) as f64
 }
 
 /// Chains refined after the search (the best ones after re-scoring).
@@ -594,14 +590,11 @@ impl<'a> Context<'a> {
         let n1 = p.screen_points.min(n);
         let mut x = x0;
         let mut head = partial_sum(self.model, scene, &x, &eval[..n1], scoring);
-        let mut s = scoring.combine(
-            add2(
-                head,
-                partial_sum(self.model, scene, &x, &eval[n1..], scoring),
-            ),
+        let mut s = mean(
+            head + partial_sum(self.model, scene, &x, &eval[n1..], scoring),
             n,
         );
-        let mut head_score = scoring.combine(head, n1);
+        let mut head_score = mean(head, n1);
         let mut best = ChainResult { pose: x, score: s };
         let (t0, t1) = p.temperature;
         let ((pt0, pt1), (pr0, pr1)) = (p.local_position, p.local_orientation);
@@ -625,21 +618,18 @@ impl<'a> Context<'a> {
             // Stage 1 (screen): the first n₁ particles' mean, Metropolis on it.
             let (head_y, log_screen) = if n1 > 0 {
                 let h = partial_sum(self.model, scene, &y, &eval[..n1], scoring);
-                let hs = scoring.combine(h, n1);
+                let hs = mean(h, n1);
                 let lr = (hs.ln() - head_score.ln()) / temp;
                 if hs <= 0.0 || (head_score > 0.0 && rng.uniform_open0().ln() > lr.min(0.0)) {
                     continue;
                 }
                 (h, if head_score > 0.0 { lr } else { 0.0 })
             } else {
-                ((0.0, 0.0), 0.0)
+                (0.0, 0.0)
             };
             // Stage 2: the full score, with the screen's ratio divided out (delayed acceptance).
-            let sy = scoring.combine(
-                add2(
-                    head_y,
-                    partial_sum(self.model, scene, &y, &eval[n1..], scoring),
-                ),
+            let sy = mean(
+                head_y + partial_sum(self.model, scene, &y, &eval[n1..], scoring),
                 n,
             );
             let lr = (sy.ln() - s.ln()) / temp - log_screen.min(0.0);
@@ -647,7 +637,7 @@ impl<'a> Context<'a> {
                 x = y;
                 s = sy;
                 head = head_y;
-                head_score = scoring.combine(head, n1);
+                head_score = mean(head, n1);
                 if s > best.score {
                     best = ChainResult { pose: x, score: s };
                 }

@@ -113,16 +113,6 @@ impl FreeSpace {
             Seen::Surface
         }
     }
-
-    /// 1 when the world point `x` lies in space the sensor saw to be empty, else 0.
-    #[inline]
-    pub fn violation(&self, x: &Vec3) -> f64 {
-        if self.classify(x) == Seen::Free {
-            1.0
-        } else {
-            0.0
-        }
-    }
 }
 
 /// What a range view says of a point.
@@ -151,9 +141,9 @@ mod tests {
             })
             .collect();
         let fs = FreeSpace::new(&wall, &[0.0; 3], 0.02, 0.01).unwrap();
-        assert_eq!(fs.violation(&[0.0, 0.0, 0.5]), 1.0);
-        assert_eq!(fs.violation(&[0.0, 0.0, 1.005]), 0.0);
-        assert_eq!(fs.violation(&[0.0, 0.0, 1.5]), 0.0);
-        assert_eq!(fs.violation(&[3.0, 0.0, 0.5]), 0.0); // outside the view: no evidence
+        assert_eq!(fs.classify(&[0.0, 0.0, 0.5]), Seen::Free);
+        assert_eq!(fs.classify(&[0.0, 0.0, 1.005]), Seen::Surface);
+        assert_eq!(fs.classify(&[0.0, 0.0, 1.5]), Seen::Occluded);
+        assert_eq!(fs.classify(&[3.0, 0.0, 0.5]), Seen::Unknown); // outside the view: no evidence
     }
 }
