@@ -70,10 +70,7 @@ class NaiveSimulator(GraspSimulator):
         t0 = time.perf_counter()
         pos0, quat = pose[:3], pose[3:]
         adir = _quat_to_mat(quat)[:, 2]
-        d.qpos[:] = 0.0
-        d.qpos[self._spread_adr] = self.spread
-        self._set_pose(pos0, quat)
-        gaps = self._query()
+        gaps = self._place(pose)
         t1 = time.perf_counter()
         st.seconds["collision"] += t1 - t0
         if gaps.min() < 0:

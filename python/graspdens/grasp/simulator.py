@@ -314,6 +314,14 @@ class GraspSimulator:
         return run_trials(self, validate_poses(poses), workers=workers, executor=executor,
                           progress=progress, chunksize=chunksize)
 
+    def _place(self, pose: np.ndarray) -> np.ndarray:
+        """Put the fully open hand at ``pose``; return the link–object gaps (m)."""
+        d = self.data
+        d.qpos[:] = 0.0
+        d.qpos[self._spread_adr] = self.spread
+        self._set_pose(pose[:3], pose[3:])
+        return self._query()
+
     def _trial(self, pose: np.ndarray) -> TrialResult:
         st = self.stats
         st.trials += 1
@@ -321,10 +329,7 @@ class GraspSimulator:
         t0 = time.perf_counter()
         pos0, quat = pose[:3], pose[3:]
         approach_dir = _quat_to_mat(quat)[:, 2]
-        d.qpos[:] = 0.0
-        d.qpos[self._spread_adr] = self.spread
-        self._set_pose(pos0, quat)
-        gaps = self._query()
+        gaps = self._place(pose)
         t1 = time.perf_counter()
         st.seconds["collision"] += t1 - t0
         if np.min(gaps) < 0.0:
