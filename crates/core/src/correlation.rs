@@ -86,6 +86,8 @@ pub fn integrate_product<O: Orientation>(
 
 /// Cross-correlation `c(x)` (Eq. 2.25) at each pose, from `n` draws of `f` shared by all poses.
 /// `normalized` selects normalised values of `g` (then `c` integrates to one over SE(3)).
+/// When both densities carry appearance, each draw's term has the colour factor of
+/// [`crate::appearance`] between its particle's colours and `g`'s.
 pub fn cross_correlation<O: Orientation>(
     f: &Density<O>,
     g: &Density<O>,
@@ -99,16 +101,46 @@ pub fn cross_correlation<O: Orientation>(
         return Err(crate::invalid!("n_samples must be >= 1"));
     }
     let d = 3 + O::DIM;
-    let draws: Vec<_> = f
-        .sample(n, seed)
-        .chunks_exact(d)
-        .map(|r| ([r[0], r[1], r[2]], O::from_slice(&r[3..])))
-        .collect();
     let scale = if normalized {
         g.kernel().ln_normalizer().exp()
     } else {
         1.0
     };
+    // With colours on both sides each draw keeps its particle's colour pair and meets `g`'s
+    // colours through the appearance factor (same draws as without colours, for the same seed).
+    if let (Some(fa), Some(_)) = (f.appearance(), g.appearance()) {
+        let (rows, idx) = f.sample_indexed(n, seed);
+        let draws: Vec<_> = rows
+            .chunks_exact(d)
+            .zip(&idx)
+            .map(|(r, &i)| {
+                (
+                    [r[0], r[1], r[2]],
+                    O::from_slice(&r[3..]),
+                    *fa.colour(i as usize),
+                )
+            })
+            .collect();
+        return Ok(parallel::install(|| {
+            poses
+                .par_iter()
+                .map(|x| {
+                    let s: f64 = draws
+                        .iter()
+                        .map(|(p, o, c)| {
+                            g.value_at_appearance(&x.apply(p), &O::transform(x, o), c, method)
+                        })
+                        .sum();
+                    scale * s / n as f64
+                })
+                .collect()
+        }));
+    }
+    let draws: Vec<_> = f
+        .sample(n, seed)
+        .chunks_exact(d)
+        .map(|r| ([r[0], r[1], r[2]], O::from_slice(&r[3..])))
+        .collect();
     Ok(parallel::install(|| {
         poses
             .par_iter()

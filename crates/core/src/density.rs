@@ -3,7 +3,13 @@
 //!
 //! Particle rows are `[x y z | orientation]`: 7 numbers for SE(3) `[x y z qw qx qy qz]`, 6 for
 //! R³×S² `[x y z nx ny nz]`; positions in metres.
+//!
+//! A density may also carry an *appearance column* ([`Appearance`]): a colour pair per particle
+//! and a bandwidth `σ_c`, so that [`Density::value_at_appearance`] multiplies each kernel by the
+//! colour factor `A ≤ 1` of [`crate::appearance`]. Without it every operation is colour-blind and
+//! exactly as before.
 
+use crate::appearance::{self, Appearance, ColourPair};
 use crate::kdtree::KdTree;
 use crate::kernel::{Kernel, KernelKind};
 use crate::manifold::{Direction, Orientation, Quaternion};
@@ -55,6 +61,8 @@ struct TreeView {
     weights: Vec<f64>,
     /// Columns x, y, z, then four orientation components (the fourth zero on S²).
     columns: Vec<Vec<f64>>,
+    /// The six colour columns `r₁ g₁ b₁ r₂ g₂ b₂` in tree order (empty without appearance).
+    colours: Vec<Vec<f64>>,
 }
 
 /// A weighted particle set with its kernel.
@@ -65,6 +73,8 @@ pub struct Density<O: Orientation> {
     weights: Vec<f64>,
     cumulative: Vec<f64>,
     kernel: Kernel<O>,
+    /// Optional colour pairs, in particle order, and their bandwidth.
+    appearance: Option<Appearance>,
     tree: OnceLock<TreeView>,
 }
 
@@ -128,8 +138,31 @@ impl<O: Orientation> Density<O> {
             weights,
             cumulative,
             kernel,
+            appearance: None,
             tree: OnceLock::new(),
         }
+    }
+
+    /// The same density with colour pairs attached (one per particle) or removed (`None`).
+    pub fn with_appearance(mut self, appearance: Option<Appearance>) -> crate::Result<Self> {
+        if let Some(a) = &appearance {
+            if a.len() != self.len() {
+                return Err(crate::invalid!(
+                    "appearance has {} rows but there are {} particles",
+                    a.len(),
+                    self.len()
+                ));
+            }
+        }
+        self.appearance = appearance;
+        // The tree view holds colour columns: rebuild it lazily.
+        self.tree = OnceLock::new();
+        Ok(self)
+    }
+
+    /// The colour column, if any.
+    pub fn appearance(&self) -> Option<&Appearance> {
+        self.appearance.as_ref()
     }
 
     pub fn len(&self) -> usize {
@@ -165,12 +198,14 @@ impl<O: Orientation> Density<O> {
 
     /// The same density with another kernel (bandwidths), sharing nothing mutable.
     pub fn with_kernel(&self, kernel: Kernel<O>) -> Self {
-        Self::from_parts(
+        let mut d = Self::from_parts(
             self.positions.clone(),
             self.orientations.clone(),
             self.weights.clone(),
             kernel,
-        )
+        );
+        d.appearance = self.appearance.clone();
+        d
     }
 
     fn tree_view(&self) -> &TreeView {
@@ -188,9 +223,16 @@ impl<O: Orientation> Density<O> {
                     col.push(if k < 3 { p[k] } else { buf[k - 3] });
                 }
             }
+            let colours = match &self.appearance {
+                Some(a) => (0..6)
+                    .map(|k| order.iter().map(|&i| a.colour(i as usize)[k]).collect())
+                    .collect(),
+                None => Vec::new(),
+            };
             TreeView {
                 weights: order.iter().map(|&i| self.weights[i as usize]).collect(),
                 columns,
+                colours,
                 tree,
             }
         })
@@ -295,6 +337,154 @@ impl<O: Orientation> Density<O> {
         sum
     }
 
+    /// Unnormalised value with appearance, `Σᵢ wᵢ K̃(x; x̂ᵢ) A(c, ĉᵢ)` (see [`crate::appearance`]),
+    /// at one validated point with query colour pair `c`. A density without appearance has no
+    /// colour evidence: its value is then [`Density::value_at`]'s (factor 1).
+    #[inline]
+    pub fn value_at_appearance(
+        &self,
+        p: &Vec3,
+        o: &O::Value,
+        colour: &ColourPair,
+        method: EvalMethod,
+    ) -> f64 {
+        let Some(app) = &self.appearance else {
+            return self.value_at(p, o, method);
+        };
+        match self.resolve(method) {
+            EvalMethod::Tree => self.value_tree_appearance(p, o, colour, app),
+            _ => self.value_linear_appearance(p, o, colour, app),
+        }
+    }
+
+    fn value_linear_appearance(
+        &self,
+        p: &Vec3,
+        o: &O::Value,
+        colour: &ColourPair,
+        app: &Appearance,
+    ) -> f64 {
+        let k = &self.kernel;
+        let mut sum = 0.0;
+        for i in 0..self.len() {
+            let q = &self.positions[i];
+            let d2 = (q[0] - p[0]).powi(2) + (q[1] - p[1]).powi(2) + (q[2] - p[2]).powi(2);
+            sum += self.weights[i]
+                * k.value(d2, O::dot(&self.orientations[i], o))
+                * app.factor(app.colour(i), colour);
+        }
+        sum
+    }
+
+    /// The tree query of [`Self::value_tree`] with the colour factor. A separate loop so that the
+    /// colour-blind path stays exactly as fast. For the Gaussian kernel the colour exponent joins
+    /// the truncation test: every dropped term is still below `2e^{−c²/2}`, so
+    /// [`Kernel::truncation_bound`] holds unchanged.
+    fn value_tree_appearance(
+        &self,
+        p: &Vec3,
+        o: &O::Value,
+        colour: &ColourPair,
+        app: &Appearance,
+    ) -> f64 {
+        let view = self.tree_view();
+        let k = &self.kernel;
+        let r = k.support_radius();
+        let r2 = r * r;
+        let mut ob = [0.0; 4];
+        O::write(o, &mut ob);
+        let c = &view.columns;
+        let cc = &view.colours;
+        let colour_at = |i: usize| -> ColourPair {
+            [cc[0][i], cc[1][i], cc[2][i], cc[3][i], cc[4][i], cc[5][i]]
+        };
+        let mut sum = 0.0;
+        match k.kind {
+            KernelKind::Gaussian => {
+                let min_e = k.min_exponent();
+                view.tree.for_each_leaf_near(p, r2, |start, end| {
+                    for i in start..end {
+                        let d2 = (c[0][i] - p[0]).powi(2)
+                            + (c[1][i] - p[1]).powi(2)
+                            + (c[2][i] - p[2]).powi(2);
+                        let dot =
+                            c[3][i] * ob[0] + c[4][i] * ob[1] + c[5][i] * ob[2] + c[6][i] * ob[3];
+                        let a = dot.abs().min(1.0);
+                        let e = k.gaussian_exponent(d2, a) + app.exponent(&colour_at(i), colour);
+                        if e >= min_e {
+                            sum += view.weights[i] * k.gaussian_from_exponent(e, a);
+                        }
+                    }
+                });
+            }
+            KernelKind::Nuklei => {
+                view.tree.for_each_leaf_near(p, r2, |start, end| {
+                    for i in start..end {
+                        let d2 = (c[0][i] - p[0]).powi(2)
+                            + (c[1][i] - p[1]).powi(2)
+                            + (c[2][i] - p[2]).powi(2);
+                        if d2 < r2 {
+                            let dot = c[3][i] * ob[0]
+                                + c[4][i] * ob[1]
+                                + c[5][i] * ob[2]
+                                + c[6][i] * ob[3];
+                            sum += view.weights[i]
+                                * k.value(d2, dot)
+                                * app.factor(&colour_at(i), colour);
+                        }
+                    }
+                });
+            }
+        }
+        sum
+    }
+
+    /// [`Self::evaluate`] with query colours: `colours` row-major, 3 (`c₁ = c₂`) or 6 numbers
+    /// per query (`cols`), each in `[0, 1]`. Needs a density with appearance.
+    pub fn evaluate_appearance(
+        &self,
+        rows: &[f64],
+        colours: &[f64],
+        cols: usize,
+        method: EvalMethod,
+        normalized: bool,
+    ) -> crate::Result<Vec<f64>> {
+        if self.appearance.is_none() {
+            return Err(crate::invalid!(
+                "this density carries no appearance: build it with colours, or evaluate without them"
+            ));
+        }
+        let d = row_len::<O>();
+        if rows.len() % d != 0 {
+            return Err(crate::invalid!("points must have {d} columns per row"));
+        }
+        let queries = parse_rows::<O>(rows, "points")?;
+        let pairs = appearance::pairs_from_rows(colours, cols, "appearance")?;
+        if pairs.len() != queries.len() {
+            return Err(crate::invalid!(
+                "appearance has {} rows but there are {} points",
+                pairs.len(),
+                queries.len()
+            ));
+        }
+        let scale = if normalized {
+            self.kernel.ln_normalizer().exp()
+        } else {
+            1.0
+        };
+        if matches!(self.resolve(method), EvalMethod::Tree) {
+            self.tree_view();
+        }
+        Ok(parallel::install(|| {
+            queries
+                .par_iter()
+                .zip(pairs.par_iter())
+                .with_min_len(64)
+                .map(|((p, o), c)| scale * self.value_at_appearance(p, o, c, method))
+                .collect()
+        }))
+    }
+
     /// Evaluate at row-major query rows (`m × (3 + D)`), in parallel; normalised values integrate
     /// to one over R³ × S^{D−1}. Each value is summed by one thread in a fixed order, so results
     /// do not depend on the number of threads.
@@ -358,6 +548,13 @@ impl<O: Orientation> Density<O> {
     /// One draw from the kernel density: a particle ∝ weight, then its kernel (Section 2.2.3).
     #[inline]
     pub fn draw(&self, rng: &mut Rng) -> (Vec3, O::Value) {
+        let (_, p, o) = self.draw_indexed(rng);
+        (p, o)
+    }
+
+    /// [`Self::draw`] with the index of the particle whose kernel was sampled (same draws).
+    #[inline]
+    pub fn draw_indexed(&self, rng: &mut Rng) -> (usize, Vec3, O::Value) {
         let i = self.pick(rng.uniform());
         let c = &self.positions[i];
         let k = &self.kernel;
@@ -388,7 +585,7 @@ impl<O: Orientation> Density<O> {
             },
         };
         let o = if rng.sign() < 0.0 { O::negate(&o) } else { o };
-        (p, o)
+        (i, p, o)
     }
 
     /// `n` draws as row-major rows, in parallel; chunk `k` of [`SAMPLE_CHUNK`] draws uses random
@@ -411,6 +608,29 @@ impl<O: Orientation> Density<O> {
         out
     }
 
+    /// [`Self::sample`] with each draw's particle index (the same rows for the same seed), so
+    /// that a draw can carry its particle's colour pair.
+    pub fn sample_indexed(&self, n: usize, seed: u64) -> (Vec<f64>, Vec<u32>) {
+        let d = row_len::<O>();
+        let mut out = vec![0.0; n * d];
+        let mut idx = vec![0u32; n];
+        parallel::install(|| {
+            out.par_chunks_mut(SAMPLE_CHUNK * d)
+                .zip(idx.par_chunks_mut(SAMPLE_CHUNK))
+                .enumerate()
+                .for_each(|(chunk, (rows, ids))| {
+                    let mut rng = Rng::stream(seed, chunk as u64);
+                    for (row, id) in rows.chunks_exact_mut(d).zip(ids.iter_mut()) {
+                        let (i, p, o) = self.draw_indexed(&mut rng);
+                        row[..3].copy_from_slice(&p);
+                        O::write(&o, &mut row[3..]);
+                        *id = i as u32;
+                    }
+                })
+        });
+        (out, idx)
+    }
+
     /// Systematic resampling (Douc et al. 2005): `n` particles picked at the strata
     /// `(u + k)/n`, `u ~ U[0,1)`, of the cumulative weights; uniform weights, same kernel.
     pub fn resample(&self, n: usize, seed: u64) -> crate::Result<Self> {
@@ -422,6 +642,7 @@ impl<O: Orientation> Density<O> {
         let total = self.cumulative[self.len() - 1];
         let mut positions = Vec::with_capacity(n);
         let mut orientations = Vec::with_capacity(n);
+        let mut picked = Vec::with_capacity(n);
         let mut i = 0;
         for k in 0..n {
             let target = (u + k as f64) / n as f64 * total;
@@ -430,13 +651,20 @@ impl<O: Orientation> Density<O> {
             }
             positions.push(self.positions[i]);
             orientations.push(self.orientations[i]);
+            picked.push(i);
         }
-        Ok(Self::from_parts(
+        let mut d = Self::from_parts(
             positions,
             orientations,
             vec![1.0 / n as f64; n],
             self.kernel,
-        ))
+        );
+        // Colours travel with their particles.
+        d.appearance = self
+            .appearance
+            .as_ref()
+            .map(|a| a.select(picked.into_iter()));
+        Ok(d)
     }
 
     /// The density of `T(x)` for `x` drawn from this one, `T` the rigid motion `pose`:
@@ -448,7 +676,10 @@ impl<O: Orientation> Density<O> {
             .iter()
             .map(|o| O::transform(pose, o))
             .collect();
-        Self::from_parts(positions, orientations, self.weights.clone(), self.kernel)
+        let mut d = Self::from_parts(positions, orientations, self.weights.clone(), self.kernel);
+        // A rigid motion moves particles, not their colours.
+        d.appearance = self.appearance.clone();
+        d
     }
 }
 

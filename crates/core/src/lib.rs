@@ -12,6 +12,7 @@
 
 #[macro_use]
 pub mod error;
+pub mod appearance;
 pub mod correlation;
 pub mod density;
 pub mod icp;
@@ -27,6 +28,7 @@ pub mod rotation;
 pub mod special;
 pub mod visibility;
 
+pub use appearance::Appearance;
 pub use density::{Density, EvalMethod, R3S2Density, SE3Density};
 pub use error::{InvalidInput, Result};
 pub use kernel::{Kernel, KernelKind};

@@ -291,14 +291,18 @@ fn partial_sum(
     scoring: &Scoring,
 ) -> f64 {
     let (mp, mo) = (model.positions(), model.orientations());
+    // Colours count only when both sides have them (a model particle's pair against the scene's).
+    let colours = model.appearance().filter(|_| scene.appearance().is_some());
     idx.iter()
         .map(|&i| {
             let i = i as usize;
             let p = x.apply(&mp[i]);
-            scoring.contribution(
-                scene.value_at(&p, &Direction::transform(x, &mo[i]), EvalMethod::Tree),
-                &p,
-            )
+            let o = Direction::transform(x, &mo[i]);
+            let v = match colours {
+                Some(a) => scene.value_at_appearance(&p, &o, a.colour(i), EvalMethod::Tree),
+                None => scene.value_at(&p, &o, EvalMethod::Tree),
+            };
+            scoring.contribution(v, &p)
         })
         .sum()
 }
