@@ -10,6 +10,15 @@ Evaluation: ``method="linear"`` sums every kernel exactly; ``"kdtree"`` visits o
 within ``cutoff · σ_t`` and drops kernels whose exponent is below ``−cutoff²/2`` (Eq. 2.21), which
 under-estimates the unnormalised density by at most :attr:`truncation_bound` ``= 2 e^{−cutoff²/2}``
 (weights sum to one); ``"auto"`` (default) uses the tree from 64 particles on.
+
+Appearance (R³×S² only, optional): ``appearance=`` gives each particle a colour pair
+``(c₁, c₂)`` — RGB floats in [0, 1], ``(n, 6)``, or one surface colour ``(n, 3)`` stored as
+``c₁ = c₂`` — and ``appearance_bandwidth`` σ_c (default :data:`DEFAULT_APPEARANCE_BANDWIDTH`,
+RGB units). A query with colours ``c'`` then sees each kernel multiplied by
+``A = exp(−d²/(2σ_c²))``, ``d² = min(|c₁−c₁'|² + |c₂−c₂'|², |c₁−c₂'|² + |c₂−c₁'|²)`` (edge sides
+have no order), an unnormalised factor ≤ 1: the density is unchanged where colours agree.
+Pose scores and cross-correlations use it when both densities carry colours; see
+``docs/vision.md``.
 """
 from __future__ import annotations
 
@@ -25,7 +34,10 @@ from numpy.typing import ArrayLike, NDArray
 from . import _core
 from .conventions import as_pose
 
-__all__ = ["SE3Density", "R3S2Density", "load_density"]
+__all__ = ["DEFAULT_APPEARANCE_BANDWIDTH", "SE3Density", "R3S2Density", "load_density"]
+
+#: Default appearance bandwidth σ_c, RGB units in [0, 1] (why 0.1: docs/vision.md).
+DEFAULT_APPEARANCE_BANDWIDTH = 0.1
 
 _D = TypeVar("_D", bound="_Density")
 _FORMAT = "graspdens.density/1"
@@ -62,6 +74,37 @@ def as_rows(a: ArrayLike, cols: int, name: str) -> NDArray[np.float64]:
     return np.ascontiguousarray(arr)
 
 
+def _appearance_arg(a: ArrayLike, n: int) -> NDArray[np.float64]:
+    """Colour pairs as a C-contiguous float64 ``(n, 3)`` or ``(n, 6)`` array (values checked in Rust)."""
+    if isinstance(a, (str, bytes)):
+        raise TypeError("appearance must be an array of RGB colours, got a string")
+    try:
+        arr = np.asarray(a, dtype=np.float64)
+    except (TypeError, ValueError) as e:
+        raise TypeError(f"appearance must be an array of numbers: {e}") from None
+    if arr.ndim != 2 or arr.shape[1] not in (3, 6):
+        raise ValueError(f"appearance must have shape ({n}, 3) (one RGB colour per particle) or "
+                         f"({n}, 6) (the colours of both sides of an edge), got {arr.shape}")
+    if arr.shape[0] != n:
+        raise ValueError(f"appearance has {arr.shape[0]} rows but there are {n} particles")
+    if not np.isfinite(arr).all():
+        i = int(np.flatnonzero(~np.isfinite(arr).all(axis=1))[0])
+        raise ValueError(f"appearance[{i}] has a NaN or infinite colour; colours are RGB floats in [0, 1]")
+    if arr.size and (arr.min() < 0.0 or arr.max() > 1.0):
+        raise ValueError(f"appearance values must lie in [0, 1] (RGB floats; divide 8-bit colours by 255), "
+                         f"got a range [{arr.min():g}, {arr.max():g}]")
+    return np.ascontiguousarray(arr)
+
+
+def _appearance_bandwidth(x: float | None) -> float:
+    if x is None:
+        return DEFAULT_APPEARANCE_BANDWIDTH
+    x = _bandwidth(x, "appearance_bandwidth")
+    if not (x > 0 and np.isfinite(x)):
+        raise ValueError(f"appearance_bandwidth must be a positive finite number (RGB units in [0, 1]), got {x}")
+    return x
+
+
 def _bandwidth(x: float, name: str) -> float:
     if isinstance(x, (bool, np.bool_)):
         raise TypeError(f"{name} must be a number, got bool")
@@ -89,6 +132,7 @@ class _Density:
         orientation_bandwidth: float,
         kernel: str = "gaussian",
         cutoff: float = _core.DEFAULT_CUTOFF,
+        _appearance: tuple | None = None,
     ) -> None:
         rows = as_rows(particles, self._cols, "particles")
         w = None
@@ -101,9 +145,14 @@ class _Density:
                 raise ValueError(f"weights must have shape ({rows.shape[0]},), got {w.shape}")
         if not isinstance(kernel, str):
             raise TypeError(f"kernel must be a str, got {type(kernel).__name__}")
+        app, sc = None, None
+        if _appearance is not None and _appearance[0] is not None:
+            app = _appearance_arg(_appearance[0], rows.shape[0])
+            sc = _appearance_bandwidth(_appearance[1])
         self._impl = self._core_cls(
             rows, w, _bandwidth(position_bandwidth, "position_bandwidth"),
             _bandwidth(orientation_bandwidth, "orientation_bandwidth"), kernel, _bandwidth(cutoff, "cutoff"),
+            app, sc,
         )
 
     @classmethod
@@ -249,12 +298,17 @@ class _Density:
                     position_bandwidth=np.float64(self.position_bandwidth),
                     orientation_bandwidth=np.float64(self.orientation_bandwidth),
                     kernel=np.array(self.kernel), cutoff=np.float64(self.cutoff),
+                    **self._appearance_fields(),
                 )
             os.replace(tmp, path)
         except BaseException:
             Path(tmp).unlink(missing_ok=True)
             raise
         return path
+
+    def _appearance_fields(self) -> dict:
+        """Extra ``.npz`` fields of a coloured density (none for colour-blind ones)."""
+        return {}
 
     @classmethod
     def load(cls: type[_D], path: str | os.PathLike[str]) -> _D:
@@ -265,8 +319,10 @@ class _Density:
         return d
 
     def __reduce__(self) -> tuple:
+        f = self._appearance_fields()
         return (_rebuild, (type(self).__name__, self.particles, self.weights, self.position_bandwidth,
-                           self.orientation_bandwidth, self.kernel, self.cutoff))
+                           self.orientation_bandwidth, self.kernel, self.cutoff,
+                           f.get("appearance"), f.get("appearance_bandwidth")))
 
 
 class SE3Density(_Density):
@@ -287,19 +343,97 @@ class SE3Density(_Density):
 
 class R3S2Density(_Density):
     """A density on R³×S² with axial orientations: particles ``(n, 6)`` ``[x y z nx ny nz]``,
-    Gaussian × pair of antipodal vMF on S² (Eq. 2.16–2.20)."""
+    Gaussian × pair of antipodal vMF on S² (Eq. 2.16–2.20).
+
+    Optional colours: ``appearance`` ``(n, 6)`` colour pairs ``[r₁ g₁ b₁ r₂ g₂ b₂]`` (the two sides
+    of an edge) or ``(n, 3)`` one colour per particle (a surface point), RGB floats in [0, 1];
+    ``appearance_bandwidth`` σ_c in the same units (default 0.1). See the module docstring.
+    """
 
     _core_cls = _core.R3S2Density
     _cols = 6
     _layout = "x y z nx ny nz"
     __slots__ = ()
 
+    def __init__(
+        self,
+        particles: ArrayLike,
+        weights: ArrayLike | None = None,
+        *,
+        position_bandwidth: float,
+        orientation_bandwidth: float,
+        kernel: str = "gaussian",
+        cutoff: float = _core.DEFAULT_CUTOFF,
+        appearance: ArrayLike | None = None,
+        appearance_bandwidth: float | None = None,
+    ) -> None:
+        if appearance is None and appearance_bandwidth is not None:
+            raise ValueError("appearance_bandwidth was given without appearance")
+        super().__init__(particles, weights, position_bandwidth=position_bandwidth,
+                         orientation_bandwidth=orientation_bandwidth, kernel=kernel, cutoff=cutoff,
+                         _appearance=(appearance, appearance_bandwidth))
+
+    @property
+    def appearance(self) -> NDArray[np.float64] | None:
+        """Colour pairs ``(n, 6)`` ``[r₁ g₁ b₁ r₂ g₂ b₂]`` in [0, 1] (a copy; surface colours
+        have ``c₁ = c₂``), or ``None`` for a colour-blind density."""
+        return self._impl.appearance
+
+    @property
+    def appearance_bandwidth(self) -> float | None:
+        """σ_c of the appearance factor (RGB units), or ``None`` without appearance."""
+        return self._impl.appearance_bandwidth
+
+    def with_appearance(self, appearance: ArrayLike | None, *,
+                        appearance_bandwidth: float | None = None) -> R3S2Density:
+        """The same particles and kernel with other colours, ``(n, 3)`` or ``(n, 6)`` in [0, 1];
+        ``None`` gives the colour-blind density. σ_c defaults to the current one (else 0.1)."""
+        if appearance is None:
+            if appearance_bandwidth is not None:
+                raise ValueError("appearance_bandwidth was given without appearance")
+            return self._wrap(self._impl.with_appearance(None, None))
+        if appearance_bandwidth is None:
+            appearance_bandwidth = self.appearance_bandwidth
+        return self._wrap(self._impl.with_appearance(_appearance_arg(appearance, len(self)),
+                                                     _appearance_bandwidth(appearance_bandwidth)))
+
+    def evaluate(self, points: ArrayLike, *, normalized: bool = False, method: str = "auto",
+                 appearance: ArrayLike | None = None) -> NDArray[np.float64]:
+        """Density values at ``points`` ``(m, 6)``, see :meth:`SE3Density.evaluate`.
+
+        With ``appearance`` (query colours ``(m, 3)`` or ``(m, 6)`` in [0, 1]; needs a coloured
+        density) each kernel is multiplied by its appearance factor ``A ≤ 1``.
+        """
+        if appearance is None:
+            return super().evaluate(points, normalized=normalized, method=method)
+        if self.appearance is None:
+            raise ValueError("this density carries no appearance: build it with appearance=..., "
+                             "or evaluate without colours")
+        rows = as_rows(points, self._cols, "points")
+        return self._impl.evaluate_appearance(rows, _appearance_arg(appearance, rows.shape[0]),
+                                              bool(normalized), str(method))
+
+    def _appearance_fields(self) -> dict:
+        a = self.appearance
+        if a is None:
+            return {}
+        return {"appearance": a, "appearance_bandwidth": np.float64(self.appearance_bandwidth)}
+
+    def __repr__(self) -> str:
+        base = super().__repr__()
+        if self.appearance_bandwidth is None:
+            return base
+        return base[:-1] + f", appearance_bandwidth={self.appearance_bandwidth:g})"
+
 
 _TYPES: dict[str, type[_Density]] = {"SE3Density": SE3Density, "R3S2Density": R3S2Density}
 
 
-def _rebuild(name: str, particles, weights, st, sr, kernel, cutoff) -> _Density:
-    return _TYPES[name](particles, weights, position_bandwidth=st, orientation_bandwidth=sr, kernel=kernel, cutoff=cutoff)
+def _rebuild(name: str, particles, weights, st, sr, kernel, cutoff, appearance=None,
+             appearance_bandwidth=None) -> _Density:
+    extra = {} if appearance is None else {"appearance": appearance, "appearance_bandwidth": appearance_bandwidth}
+    return _TYPES[name](particles, weights, position_bandwidth=st, orientation_bandwidth=sr, kernel=kernel,
+                        cutoff=cutoff, **extra)
 
 
 def load_density(path: str | os.PathLike[str]) -> SE3Density | R3S2Density:
@@ -321,7 +455,12 @@ def load_density(path: str | os.PathLike[str]) -> SE3Density | R3S2Density:
             name = str(z["type"])
             if name not in _TYPES:
                 raise ValueError(f"{path}: unknown density type {name!r}")
+            # Appearance fields are optional (colour-blind files have none).
+            app = z["appearance"] if "appearance" in z.files else None
+            sc = float(z["appearance_bandwidth"]) if app is not None else None
+            if app is not None and name != "R3S2Density":
+                raise ValueError(f"{path}: appearance is only defined for R3S2Density, not {name}")
             return _rebuild(name, z["particles"], z["weights"], float(z["position_bandwidth"]),
-                            float(z["orientation_bandwidth"]), str(z["kernel"]), float(z["cutoff"]))
+                            float(z["orientation_bandwidth"]), str(z["kernel"]), float(z["cutoff"]), app, sc)
         except KeyError as e:
             raise ValueError(f"{path} is not a graspdens density file (missing {e})") from None

@@ -39,6 +39,24 @@ fn to_2d<'py>(py: Python<'py>, flat: Vec<f64>, cols: usize) -> Bound<'py, PyArra
         .into_pyarray(py)
 }
 
+/// Colour pairs from an `(n, 3)` or `(n, 6)` float array in [0, 1] and a bandwidth σ_c.
+fn appearance_of(
+    a: &PyReadonlyArray2<'_, f64>,
+    sigma_c: Option<f64>,
+) -> PyResult<core::Appearance> {
+    let cols = a.shape()[1];
+    if cols != 3 && cols != 6 {
+        return Err(PyValueError::new_err(format!(
+            "appearance must have shape (n, 3) (one RGB colour per particle) or (n, 6) (two), got ({}, {cols})",
+            a.shape()[0]
+        )));
+    }
+    let rows = rows_of(a, cols, "appearance")?;
+    let sigma_c = sigma_c
+        .ok_or_else(|| PyValueError::new_err("appearance_bandwidth is needed with appearance"))?;
+    core::Appearance::from_rows(rows, cols, sigma_c).map_err(value_error)
+}
+
 fn pose_of(a: &[f64], what: &str) -> PyResult<Pose> {
     if a.len() != 7 {
         return Err(PyValueError::new_err(format!(
@@ -82,7 +100,8 @@ macro_rules! density_class {
         #[pymethods]
         impl $name {
             #[new]
-            #[pyo3(signature = (particles, weights, position_bandwidth, orientation_bandwidth, kernel, cutoff))]
+            #[pyo3(signature = (particles, weights, position_bandwidth, orientation_bandwidth, kernel, cutoff, appearance=None, appearance_bandwidth=None))]
+            #[allow(clippy::too_many_arguments)]
             fn new(
                 py: Python<'_>,
                 particles: PyReadonlyArray2<'_, f64>,
@@ -91,6 +110,8 @@ macro_rules! density_class {
                 orientation_bandwidth: f64,
                 kernel: &str,
                 cutoff: f64,
+                appearance: Option<PyReadonlyArray2<'_, f64>>,
+                appearance_bandwidth: Option<f64>,
             ) -> PyResult<Self> {
                 let kind = KernelKind::parse(kernel).map_err(value_error)?;
                 let k = Kernel::<$orient>::new(kind, position_bandwidth, orientation_bandwidth, cutoff).map_err(value_error)?;
@@ -99,8 +120,50 @@ macro_rules! density_class {
                     Some(w) => Some(w.as_slice().map_err(|_| PyValueError::new_err("weights must be C-contiguous"))?),
                     None => None,
                 };
-                let inner = py.detach(|| Density::<$orient>::from_rows(rows, w, k)).map_err(value_error)?;
+                let app = appearance.as_ref().map(|a| appearance_of(a, appearance_bandwidth)).transpose()?;
+                let inner = py
+                    .detach(|| Density::<$orient>::from_rows(rows, w, k).and_then(|d| d.with_appearance(app)))
+                    .map_err(value_error)?;
                 Ok(Self { inner })
+            }
+
+            /// Colour pairs `(n, 6)` `[r₁ g₁ b₁ r₂ g₂ b₂]` in [0, 1], or None.
+            #[getter]
+            fn appearance<'py>(&self, py: Python<'py>) -> Option<Bound<'py, PyArray2<f64>>> {
+                self.inner.appearance().map(|a| to_2d(py, a.colours().iter().flatten().copied().collect(), 6))
+            }
+
+            /// Appearance bandwidth σ_c (RGB units), or None.
+            #[getter]
+            fn appearance_bandwidth(&self) -> Option<f64> {
+                self.inner.appearance().map(|a| a.sigma_c())
+            }
+
+            /// Same particles and kernel with other colours (`None`: colour-blind).
+            #[pyo3(signature = (appearance, appearance_bandwidth=None))]
+            fn with_appearance(&self, appearance: Option<PyReadonlyArray2<'_, f64>>, appearance_bandwidth: Option<f64>) -> PyResult<Self> {
+                let app = appearance.as_ref().map(|a| appearance_of(a, appearance_bandwidth)).transpose()?;
+                let inner = self.inner.clone().with_appearance(app).map_err(value_error)?;
+                Ok(Self { inner })
+            }
+
+            /// Values at points with query colours `(m, 3)` or `(m, 6)` (appearance factor applied).
+            fn evaluate_appearance<'py>(
+                &self,
+                py: Python<'py>,
+                points: PyReadonlyArray2<'py, f64>,
+                appearance: PyReadonlyArray2<'py, f64>,
+                normalized: bool,
+                method: &str,
+            ) -> PyResult<Bound<'py, PyArray1<f64>>> {
+                let m = EvalMethod::parse(method).map_err(value_error)?;
+                let rows = rows_of(&points, Self::COLS, "points")?;
+                let cols = appearance.shape()[1];
+                let colours = rows_of(&appearance, cols, "appearance")?;
+                let out = py
+                    .detach(|| self.inner.evaluate_appearance(rows, colours, cols, m, normalized))
+                    .map_err(value_error)?;
+                Ok(PyArray1::from_vec(py, out))
             }
 
             fn __len__(&self) -> usize {
