@@ -627,20 +627,41 @@ def read_nuklei_txt(path, *, units: str = "mm") -> np.ndarray:
     return out
 
 
-def read_segments(path, *, units: str = "m") -> np.ndarray:
+def read_segments(path, *, units: str = "m", return_colors: bool = False):
     """Read 3-D line segments, one per row ``x1 y1 z1 x2 y2 z2`` (whitespace or commas, ``#``
     comments), as a ``(k, 2, 3)`` array of end points in metres (``units`` of the file: "m",
     "cm" or "mm"). For edge models: :func:`graspdens.visual.segment_model`.
+
+    Rows may add the colours of the edge's two sides, ``x1 y1 z1 x2 y2 z2 r1 g1 b1 r2 g2 b2``
+    (12 columns; every row alike). Colours are floats in [0, 1], or integers 0–255: when any
+    colour value exceeds 1 the whole column block is read as 0–255 and divided by 255 (so a
+    0–255 file whose colours are all 0 or 1 would be read as 0–1 — write such files as floats).
+    With ``return_colors=True`` the result is ``(segments, colors)``, ``colors`` ``(k, 6)``
+    floats in [0, 1] or ``None`` for a 6-column file; otherwise colour columns are ignored.
     """
     p = _check_path(path)
     scale, _, _ = _unit_scale(units)
     table = _read_table(p)
-    if table.shape[1] != 6:
-        raise ValueError(f"{p}: {table.shape[1]} columns per row; a segment file has 6 (x1 y1 z1 x2 y2 z2)")
+    if table.shape[1] not in (6, 12):
+        raise ValueError(f"{p}: {table.shape[1]} columns per row; a segment file has 6 (x1 y1 z1 x2 y2 z2) "
+                         f"or 12 (x1 y1 z1 x2 y2 z2 r1 g1 b1 r2 g2 b2)")
     bad = ~np.isfinite(table).all(axis=1)
     if bad.any():
         raise ValueError(f"{p}: row {int(np.flatnonzero(bad)[0]) + 1} has a non-finite value")
-    return (table * scale).reshape(-1, 2, 3)
+    segments = (table[:, :6] * scale).reshape(-1, 2, 3)
+    colors = None
+    if table.shape[1] == 12:
+        rgb = table[:, 6:]
+        if rgb.min() < 0:
+            row = int(np.flatnonzero((rgb < 0).any(axis=1))[0]) + 1
+            raise ValueError(f"{p}: row {row} has a negative colour; colours are 0–1 floats or 0–255 integers")
+        if rgb.max() > 1.0:
+            if rgb.max() > 255.0:
+                row = int(np.flatnonzero((rgb > 255).any(axis=1))[0]) + 1
+                raise ValueError(f"{p}: row {row} has a colour above 255; colours are 0–1 floats or 0–255 integers")
+            rgb = rgb / 255.0
+        colors = np.ascontiguousarray(rgb)
+    return (segments, colors) if return_colors else segments
 
 
 # ----------------------------------------------------------------------------- dispatch, meshes

@@ -18,6 +18,15 @@ diameter in metres:
 Scenes have no meaningful diameter: :func:`scene_model` takes the *model's* voxel size, so that
 model and scene particles sample surfaces at the same density (which the normalised scores of
 :func:`graspdens.pose.recognize` assume).
+
+Colour (optional appearance factor, thesis Figure 3.2): every builder takes ``appearance=``.
+``None`` (default) uses the input's colours when it has them — a :class:`graspdens.io.PointCloud`'s
+``colors``, a mesh's face or vertex colours, a segment file's colour columns — and builds a
+colour-blind model otherwise; ``False`` ignores colours; ``True`` requires them; an array gives
+them explicitly (RGB floats in [0, 1], or uint8 0–255). Surface points carry one colour (the
+voxel mean), edge points the colours of the two faces beside the edge. Pose scores use colour
+only when model *and* scene carry it, so a coloured scan against an uncoloured mesh model
+behaves exactly as before. σ_c: ``appearance_bandwidth`` (default 0.1, ``docs/vision.md``).
 """
 from __future__ import annotations
 
@@ -29,7 +38,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from . import _core
-from .density import R3S2Density
+from .density import DEFAULT_APPEARANCE_BANDWIDTH, R3S2Density
 
 __all__ = [
     "DEFAULT_ORIENTATION_BANDWIDTH",
@@ -38,6 +47,7 @@ __all__ = [
     "default_voxel",
     "edge_model",
     "estimate_normals",
+    "mesh_face_colours",
     "mesh_surface_model",
     "scene_model",
     "segment_model",
@@ -200,18 +210,83 @@ def _as_cloud(cloud, normals):
     return cloud, normals
 
 
-def _density(points, directions, voxel, position_bandwidth, orientation_bandwidth) -> R3S2Density:
+def _cloud_colours(cloud) -> NDArray[np.float64] | None:
+    """A :class:`graspdens.io.PointCloud`'s colours as floats in [0, 1] (uint8 / 255), or None."""
+    from .io import PointCloud
+
+    if isinstance(cloud, PointCloud) and cloud.colors is not None:
+        return cloud.colors.astype(np.float64) / 255.0
+    return None
+
+
+def _colour_array(a, n: int, name: str = "appearance", cols: tuple[int, ...] = (3,)) -> NDArray[np.float64]:
+    """Explicit colours as floats in [0, 1]: uint8 arrays are divided by 255, floats kept."""
+    if isinstance(a, (str, bytes, os.PathLike)):
+        raise TypeError(f"{name} must be an array of RGB colours, got {type(a).__name__}")
+    arr = np.asarray(a)
+    if arr.dtype == np.uint8:
+        arr = arr.astype(np.float64) / 255.0
+    else:
+        try:
+            arr = np.asarray(arr, dtype=np.float64)
+        except (TypeError, ValueError) as e:
+            raise TypeError(f"{name} must be an array of numbers: {e}") from None
+    shapes = " or ".join(f"({n}, {c})" for c in cols)
+    if arr.ndim != 2 or arr.shape[1] not in cols:
+        raise ValueError(f"{name} must have shape {shapes}, got {arr.shape}")
+    if arr.shape[0] != n:
+        raise ValueError(f"{name} has {arr.shape[0]} rows but there are {n} points")
+    if not np.isfinite(arr).all():
+        raise ValueError(f"{name} has NaN or infinite colours; colours are RGB floats in [0, 1]")
+    if arr.size and (arr.min() < 0 or arr.max() > 1):
+        raise ValueError(f"{name} must be RGB floats in [0, 1] (or uint8), got a range "
+                         f"[{arr.min():g}, {arr.max():g}]; divide 8-bit colours by 255")
+    return np.ascontiguousarray(arr)
+
+
+def _choose_colours(appearance, available, n: int, what: str, cols: tuple[int, ...] = (3,)):
+    """The colours a builder uses: ``None`` → ``available`` (maybe None), ``False`` → None,
+    ``True`` → ``available`` or an error, an array → that array (validated)."""
+    if appearance is None:
+        return available
+    if isinstance(appearance, (bool, np.bool_)):
+        if appearance and available is None:
+            raise ValueError(f"appearance=True but {what} has no colours")
+        return available if appearance else None
+    return _colour_array(appearance, n, cols=cols)
+
+
+def _voxel_colours(points, voxel: float, colours) -> NDArray[np.float64]:
+    """Mean colour of each occupied voxel, cells in the order of :func:`voxel_downsample`."""
+    labels, n_cells = _core.voxel_labels(points, voxel)
+    labels = labels.astype(np.intp)
+    count = np.bincount(labels, minlength=n_cells).astype(np.float64)
+    mean = np.stack([np.bincount(labels, colours[:, c], n_cells) for c in range(colours.shape[1])], axis=1)
+    # Rounding can push a mean of values in [0, 1] a hair outside; the core checks the range.
+    return np.clip(mean / count[:, None], 0.0, 1.0)
+
+
+def _density(points, directions, voxel, position_bandwidth, orientation_bandwidth, colours=None,
+             appearance_bandwidth=None, weights=None) -> R3S2Density:
     st = voxel * BANDWIDTH_VOXELS if position_bandwidth is None else _positive(position_bandwidth, "position_bandwidth")
     sr = _positive(orientation_bandwidth, "orientation_bandwidth")
     if sr > math.pi:
         raise ValueError(f"orientation_bandwidth is an angle in radians <= pi, got {sr}")
-    return R3S2Density(np.hstack([points, directions]), position_bandwidth=st, orientation_bandwidth=sr)
+    if colours is None:
+        if appearance_bandwidth is not None:
+            raise ValueError("appearance_bandwidth was given but the model has no colours")
+        return R3S2Density(np.hstack([points, directions]), weights, position_bandwidth=st, orientation_bandwidth=sr)
+    sc = DEFAULT_APPEARANCE_BANDWIDTH if appearance_bandwidth is None else _positive(appearance_bandwidth,
+                                                                                       "appearance_bandwidth")
+    return R3S2Density(np.hstack([points, directions]), weights, position_bandwidth=st, orientation_bandwidth=sr,
+                       appearance=colours, appearance_bandwidth=sc)
 
 
 def surface_model(cloud, normals: ArrayLike | None = None, *, voxel: float | None = None,
                   position_bandwidth: float | None = None,
                   orientation_bandwidth: float = DEFAULT_ORIENTATION_BANDWIDTH, k: int = 16,
-                  viewpoint: ArrayLike | None = None) -> R3S2Density:
+                  viewpoint: ArrayLike | None = None, appearance=None,
+                  appearance_bandwidth: float | None = None) -> R3S2Density:
     """Surface-point visual model of an object from its points (metres), SPEC §4.
 
     ``cloud``: ``(n, 3)`` points or a :class:`graspdens.io.PointCloud` (its normals are used).
@@ -219,9 +294,16 @@ def surface_model(cloud, normals: ArrayLike | None = None, *, voxel: float | Non
     oriented towards ``viewpoint`` if given), then points and normals are voxel-averaged
     (:func:`voxel_downsample`). ``voxel`` defaults to ``diameter / 40``, ``voxel=0`` keeps every
     point; ``position_bandwidth`` defaults to one voxel (or ``diameter / 40`` without a grid).
+
+    ``appearance``: ``None`` uses the cloud's ``colors`` when it is a coloured
+    :class:`graspdens.io.PointCloud`, ``False`` ignores them, ``True`` requires them, or an
+    ``(n, 3)`` array of colours (floats in [0, 1] or uint8); each particle then carries its voxel's
+    mean colour (``c₁ = c₂``), with bandwidth ``appearance_bandwidth`` (default 0.1).
     """
+    raw = _cloud_colours(cloud)
     pts, nrm = _as_cloud(cloud, normals)
     pts = _points(pts)
+    colours = _choose_colours(appearance, raw, len(pts), "the cloud")
     nrm = estimate_normals(pts, k=min(k, len(pts)), viewpoint=viewpoint) if nrm is None else _normals(nrm, len(pts))
     if voxel is None:
         voxel = default_voxel(cloud_diameter(pts))
@@ -229,8 +311,10 @@ def surface_model(cloud, normals: ArrayLike | None = None, *, voxel: float | Non
         scale = default_voxel(cloud_diameter(pts))
     else:
         scale = _positive(voxel, "voxel")
+        if colours is not None:
+            colours = _voxel_colours(pts, scale, colours)
         pts, nrm = voxel_downsample(pts, scale, nrm)
-    return _density(pts, nrm, scale, position_bandwidth, orientation_bandwidth)
+    return _density(pts, nrm, scale, position_bandwidth, orientation_bandwidth, colours, appearance_bandwidth)
 
 
 def segment_plane(points: ArrayLike, threshold: float, *, iterations: int = 256,
@@ -272,7 +356,8 @@ def segment_plane(points: ArrayLike, threshold: float, *, iterations: int = 256,
 def scene_model(cloud, *, voxel: float, position_bandwidth: float | None = None,
                 orientation_bandwidth: float = DEFAULT_ORIENTATION_BANDWIDTH, k: int = 16,
                 viewpoint: ArrayLike | None = None, remove_plane: bool = False,
-                plane_threshold: float | None = None) -> R3S2Density:
+                plane_threshold: float | None = None, appearance=None,
+                appearance_bandwidth: float | None = None) -> R3S2Density:
     """Surface-point model of a scene (metres) for pose estimation.
 
     ``voxel`` is required and should be the model's (e.g. ``default_voxel(model diameter)``):
@@ -285,20 +370,28 @@ def scene_model(cloud, *, voxel: float, position_bandwidth: float | None = None,
     against it, so the table otherwise attracts both the hypotheses and the score (on the pose
     benchmark, hard-setting success rises from 55 % to 80 % with it). Normals are estimated
     before the removal, so points at the object's foot keep their true neighbourhood.
+
+    ``appearance`` and ``appearance_bandwidth`` as in :func:`surface_model` (by default the
+    cloud's colours when it has them; they count in pose scores only if the model has colours too).
     """
     voxel = _positive(voxel, "voxel")
     if not remove_plane:
         return surface_model(cloud, voxel=voxel, position_bandwidth=position_bandwidth,
-                             orientation_bandwidth=orientation_bandwidth, k=k, viewpoint=viewpoint)
+                             orientation_bandwidth=orientation_bandwidth, k=k, viewpoint=viewpoint,
+                             appearance=appearance, appearance_bandwidth=appearance_bandwidth)
+    raw = _cloud_colours(cloud)
     pts, nrm = _as_cloud(cloud, None)
     pts = _points(pts, min_rows=3)
+    colours = _choose_colours(appearance, raw, len(pts), "the cloud")
     nrm = estimate_normals(pts, k=min(k, len(pts)), viewpoint=viewpoint) if nrm is None else _normals(nrm, len(pts))
     thr = voxel / 2 if plane_threshold is None else _positive(plane_threshold, "plane_threshold")
     keep = ~segment_plane(pts, thr)[2]
     if not keep.any():
         raise ValueError("every scene point lies on the dominant plane: nothing is left to match")
     return surface_model(pts[keep], nrm[keep], voxel=voxel, position_bandwidth=position_bandwidth,
-                         orientation_bandwidth=orientation_bandwidth)
+                         orientation_bandwidth=orientation_bandwidth,
+                         appearance=False if colours is None else colours[keep],
+                         appearance_bandwidth=appearance_bandwidth)
 
 
 # ----------------------------------------------------------------------------- meshes
@@ -317,26 +410,60 @@ def _mesh(mesh):
     return mesh
 
 
+def mesh_face_colours(mesh) -> NDArray[np.float64] | None:
+    """RGB colour of each face of a mesh, floats in [0, 1] ``(F, 3)``, or ``None`` if it has none.
+
+    Face colours are used as they are; vertex colours are averaged over each face's three
+    vertices; a textured mesh is first converted with trimesh's ``to_color`` (texture sampled at
+    the vertices). Alpha is ignored.
+    """
+    m = _mesh(mesh)
+    vis = m.visual
+    kind = getattr(vis, "kind", None)
+    if kind == "texture":
+        try:
+            vis = vis.to_color()
+        except Exception:  # noqa: BLE001 - a texture without image or UVs: no colours
+            return None
+        kind = getattr(vis, "kind", None)
+    if kind == "face":
+        fc = np.asarray(vis.face_colors)[:, :3].astype(np.float64)
+    elif kind == "vertex":
+        fc = np.asarray(vis.vertex_colors)[:, :3].astype(np.float64)[np.asarray(m.faces)].mean(axis=1)
+    else:
+        return None
+    if fc.shape[0] != len(m.faces):
+        return None
+    return fc / 255.0
+
+
 def mesh_surface_model(mesh, *, voxel: float | None = None, n_points: int | None = None, seed: int = 0,
                        position_bandwidth: float | None = None,
-                       orientation_bandwidth: float = DEFAULT_ORIENTATION_BANDWIDTH) -> R3S2Density:
+                       orientation_bandwidth: float = DEFAULT_ORIENTATION_BANDWIDTH, appearance=None,
+                       appearance_bandwidth: float | None = None) -> R3S2Density:
     """Surface-point visual model sampled from a triangle mesh (metres) or a mesh file.
 
     ``n_points`` area-uniform samples (default: 8 per voxel-sized patch, ``8·area/voxel²``, at
     least 10 000) carry their face normals, then are voxel-averaged like a scan, so the model's
     particle density matches a scene model made with the same ``voxel`` (default
     ``diameter / 40``). ``seed`` makes the sampling reproducible.
+
+    ``appearance``: ``None`` uses the mesh's colours (:func:`mesh_face_colours`) when it has
+    them, ``False`` ignores them, ``True`` requires them, or an ``(F, 3)`` array of face colours;
+    each sample carries its face's colour, voxel-averaged.
     """
     from ._mesh_geometry import sample_surface
 
     m = _mesh(mesh)
+    fc = _choose_colours(appearance, mesh_face_colours(m), len(m.faces), "the mesh")
     voxel = default_voxel(cloud_diameter(m.vertices)) if voxel is None else _positive(voxel, "voxel")
     if n_points is None:
         n_points = max(10_000, int(8 * m.area / voxel**2))
     n_points = _count(n_points, "n_points", 1)
     pts, face = sample_surface(m, n_points, np.random.default_rng(seed))
+    colours = None if fc is None else _voxel_colours(pts, voxel, fc[face])
     pts, nrm = voxel_downsample(pts, voxel, np.asarray(m.face_normals)[face])
-    return _density(pts, nrm, voxel, position_bandwidth, orientation_bandwidth)
+    return _density(pts, nrm, voxel, position_bandwidth, orientation_bandwidth, colours, appearance_bandwidth)
 
 
 def feature_edges(mesh, feature_angle: float = math.radians(30.0), *, boundary: bool = True) -> NDArray[np.float64]:
@@ -345,13 +472,20 @@ def feature_edges(mesh, feature_angle: float = math.radians(30.0), *, boundary: 
 
     Vertices are merged first, so meshes stored with per-face vertex copies work too.
     """
+    return _feature_edges(_mesh(mesh), feature_angle, boundary)[0]
+
+
+def _feature_edges(m, feature_angle: float, boundary: bool) -> tuple[NDArray[np.float64], NDArray[np.intp]]:
+    """:func:`feature_edges` and the two faces beside each edge ``(m, 2)`` (a boundary edge's
+    one face twice), indices into ``m.faces`` (``None`` if merging vertices dropped faces)."""
     import trimesh
 
-    m = _mesh(mesh)
     angle = _positive(feature_angle, "feature_angle")
     if angle >= math.pi:
         raise ValueError(f"feature_angle must be below pi radians, got {angle}")
+    n_faces = len(m.faces)
     m = trimesh.Trimesh(m.vertices.copy(), m.faces.copy(), process=True)
+    same_faces = len(m.faces) == n_faces  # merging vertices keeps faces in place
     # Each face edge as a sorted vertex pair; edges shared by two faces compare their normals.
     pairs = np.sort(m.faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
     face = np.repeat(np.arange(len(m.faces)), 3)
@@ -363,39 +497,65 @@ def feature_edges(mesh, feature_angle: float = math.radians(30.0), *, boundary: 
     f1, f2 = face[order[start[two]]], face[order[start[two] + 1]]
     fn = np.asarray(m.face_normals)
     dihedral = np.arccos(np.clip(np.einsum("ij,ij->i", fn[f1], fn[f2]), -1.0, 1.0))
-    edges = [uniq[two][dihedral > angle]]
+    sharp = dihedral > angle
+    edges = [uniq[two][sharp]]
+    faces = [np.column_stack([f1[sharp], f2[sharp]])]
     if boundary:
-        edges.append(uniq[counts == 1])  # used by a single face
+        one = counts == 1  # used by a single face
+        edges.append(uniq[one])
+        f = face[order[start[one]]]
+        faces.append(np.column_stack([f, f]))
     idx = np.concatenate(edges, axis=0).reshape(-1, 2)
-    return m.vertices[idx]
+    faces = np.concatenate(faces, axis=0).reshape(-1, 2).astype(np.intp) if same_faces else None
+    return m.vertices[idx], faces
 
 
 def edge_model(mesh, *, feature_angle: float = math.radians(30.0), spacing: float | None = None,
                boundary: bool = True, position_bandwidth: float | None = None,
-               orientation_bandwidth: float = DEFAULT_ORIENTATION_BANDWIDTH) -> R3S2Density:
+               orientation_bandwidth: float = DEFAULT_ORIENTATION_BANDWIDTH, appearance=None,
+               appearance_bandwidth: float | None = None) -> R3S2Density:
     """Edge visual model (SPEC §4): particles every ``spacing`` metres along the mesh's sharp
     feature edges (:func:`feature_edges`), direction = the edge tangent (axial).
 
     A segment of length ``L`` gets ``max(1, round(L / spacing))`` particles at the centres of
     equal sub-segments, so collinear triangle edges together sample a long edge uniformly.
     ``spacing`` defaults to the default voxel (``diameter / 40``), ``σ_t`` to the spacing.
+
+    Colours (thesis Figure 3.2): each particle carries the colours of the two faces beside its
+    edge (a boundary edge: its one face twice). ``appearance``: ``None`` uses the mesh's colours
+    (:func:`mesh_face_colours`) when it has them, ``False`` ignores them, ``True`` requires them,
+    or an ``(F, 3)`` array of face colours.
     """
     m = _mesh(mesh)
+    fc = _choose_colours(appearance, mesh_face_colours(m), len(m.faces), "the mesh")
     spacing = default_voxel(cloud_diameter(m.vertices)) if spacing is None else _positive(spacing, "spacing")
-    seg = feature_edges(m, feature_angle, boundary=boundary)
+    angle = _positive(feature_angle, "feature_angle")
+    if angle >= math.pi:
+        raise ValueError(f"feature_angle must be below pi radians, got {angle}")
+    seg, faces = _feature_edges(m, angle, boundary)
     if len(seg) == 0:
         raise ValueError(f"the mesh has no edges sharper than {math.degrees(feature_angle):.1f} degrees")
+    if fc is not None and faces is None:
+        raise ValueError("the mesh lost faces when its vertices were merged: edge colours cannot be attributed")
+    sides = None if fc is None else np.hstack([fc[faces[:, 0]], fc[faces[:, 1]]])
     return segment_model(seg, spacing=spacing, position_bandwidth=position_bandwidth,
-                         orientation_bandwidth=orientation_bandwidth)
+                         orientation_bandwidth=orientation_bandwidth,
+                         appearance=False if sides is None else sides, appearance_bandwidth=appearance_bandwidth)
 
 
 def segment_model(segments: ArrayLike, *, spacing: float | None = None, position_bandwidth: float | None = None,
-                  orientation_bandwidth: float = DEFAULT_ORIENTATION_BANDWIDTH) -> R3S2Density:
+                  orientation_bandwidth: float = DEFAULT_ORIENTATION_BANDWIDTH, appearance=None,
+                  appearance_bandwidth: float | None = None) -> R3S2Density:
     """Edge visual model from 3-D line segments ``(k, 2, 3)`` (metres) — e.g. edges detected in
     images and triangulated, read with :func:`graspdens.io.read_segments`: particles every
     ``spacing`` metres along each segment, direction = its tangent (axial), each weighted by the
     length it stands for. ``spacing`` defaults to ``diameter / 40`` of the segments' end points,
     ``σ_t`` to the spacing.
+
+    ``appearance``: the colours of each segment's two sides ``(k, 6)`` ``[r₁ g₁ b₁ r₂ g₂ b₂]``
+    or one colour ``(k, 3)``, floats in [0, 1] (or uint8), as returned by
+    ``read_segments(path, return_colors=True)``; every particle of a segment carries them.
+    ``None`` or ``False``: a colour-blind model.
     """
     try:
         seg = np.asarray(segments, dtype=np.float64)
@@ -405,6 +565,11 @@ def segment_model(segments: ArrayLike, *, spacing: float | None = None, position
         raise ValueError(f"segments must have shape (k, 2, 3) [end points], got {seg.shape}")
     if not np.all(np.isfinite(seg)):
         raise ValueError("segments contain NaN or infinite coordinates")
+    colours = None
+    if appearance is not None and not isinstance(appearance, (bool, np.bool_)):
+        colours = _colour_array(appearance, len(seg), cols=(3, 6))
+    elif appearance is True:
+        raise ValueError("appearance=True needs colours: pass the segments' colours as an array")
     a, b = seg[:, 0], seg[:, 1]
     length = np.linalg.norm(b - a, axis=1)
     keep = length > 0
@@ -425,4 +590,11 @@ def segment_model(segments: ArrayLike, *, spacing: float | None = None, position
     st = spacing * BANDWIDTH_VOXELS if position_bandwidth is None else _positive(position_bandwidth,
                                                                                   "position_bandwidth")
     sr = _positive(orientation_bandwidth, "orientation_bandwidth")
-    return R3S2Density(np.hstack([pts, tangent]), weights, position_bandwidth=st, orientation_bandwidth=sr)
+    if colours is None:
+        if appearance_bandwidth is not None:
+            raise ValueError("appearance_bandwidth was given but the segments have no colours")
+        return R3S2Density(np.hstack([pts, tangent]), weights, position_bandwidth=st, orientation_bandwidth=sr)
+    sc = DEFAULT_APPEARANCE_BANDWIDTH if appearance_bandwidth is None else _positive(appearance_bandwidth,
+                                                                                       "appearance_bandwidth")
+    return R3S2Density(np.hstack([pts, tangent]), weights, position_bandwidth=st, orientation_bandwidth=sr,
+                       appearance=colours[keep][owner], appearance_bandwidth=sc)
