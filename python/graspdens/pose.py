@@ -67,7 +67,10 @@ def _check_models(model: object, scene: object) -> None:
 
 def estimate_pose(model: R3S2Density, scene: R3S2Density, *, chains: int = 8, seed: int | None = None,
                   method: str = "fast", refine: bool = True, **overrides) -> PoseEstimate:
-    """Pose of ``model`` in ``scene`` (both R³×S² visual models, metres) by annealed MCMC."""
+    """Pose of ``model`` in ``scene`` (both R³×S² visual models, metres) by annealed MCMC.
+
+    Scores include the colour appearance factor when both model and scene carry colours
+    (``appearance``; see ``docs/vision.md``), else they are purely geometric."""
     _check_models(model, scene)
     unknown = set(overrides) - _OVERRIDES
     if unknown:

@@ -1,4 +1,4 @@
-//! Colour appearance of visual-model particles (thesis Section 3.2, Figure 3.2: an edge
+//! Colour appearance of visual-model particles (thesis Chapter 3, Figure 3.2: an edge
 //! descriptor bears the colours found on both sides of the edge).
 //!
 //! Each particle may carry a colour pair `(c₁, c₂) ∈ [0,1]³ × [0,1]³` (RGB, 1 = full
