@@ -27,10 +27,12 @@ from numpy.typing import NDArray
 from . import _core
 from .density import R3S2Density, _seed, as_rows
 
-__all__ = ["PoseEstimate", "Recognition", "estimate_pose", "point_pair_hypotheses", "pose_scores", "recognize"]
+__all__ = ["PoseEstimate", "Recognition", "estimate_pose", "point_pair_hypotheses", "pose_scores", "pose_verification",
+           "recognize"]
 
 _OVERRIDES = {"steps", "model_points", "screen_points", "independent_fraction", "temperature", "anneal_fraction",
-              "local_position", "local_orientation", "proposals", "refine_steps", "saturation", "anchors", "pool_size", "viewpoint", "free_space_weight", "icp_iterations"}
+              "local_position", "local_orientation", "proposals", "refine_steps", "saturation", "anchors", "pool_size", "viewpoint", "free_space_weight", "icp_iterations",
+              "verify"}
 
 
 @dataclass(frozen=True)
@@ -40,8 +42,11 @@ class PoseEstimate:
     ``pose``: ``(7,)`` model frame → scene frame ``[x y z qw qx qy qz]``; ``score``: the search's
     objective at that pose — with ``method="fast"`` the fraction of model particles the scene
     supports (``pose_scores(..., saturation=0.5)``), with ``"reference"`` the mean unnormalised
-    scene density (``saturation=0``); ``settings["saturation"]`` says which; ``chains``: every chain's best pose
-    ``(c, 7)`` and ``chain_scores`` ``(c,)``, best first; ``seconds``: wall time.
+    scene density (``saturation=0``); ``settings["saturation"]`` says which; ``chains``: every
+    chain's best pose ``(c, 7)`` and ``chain_scores`` ``(c,)``, best first — with verification
+    (``method="fast"``) the candidates are the chains' bests and the best point-pair hypotheses,
+    ordered by ``chain_verification``, their segment-coverage scores (:func:`pose_verification`;
+    NaN without verification); ``verification`` is the best one's; ``seconds``: wall time.
     """
 
     pose: NDArray[np.float64]
@@ -51,6 +56,13 @@ class PoseEstimate:
     seconds: float
     method: str
     settings: dict = field(default_factory=dict)
+    chain_verification: NDArray[np.float64] | None = None
+
+    @property
+    def verification(self) -> float:
+        """Segment-coverage score of the estimate (NaN when the search did not verify)."""
+        v = self.chain_verification
+        return float(v[0]) if v is not None and len(v) else float("nan")
 
     @property
     def matrix(self) -> NDArray[np.float64]:
@@ -88,12 +100,13 @@ def estimate_pose(model: R3S2Density, scene: R3S2Density, *, chains: int = 8, se
             raise ValueError(f"viewpoint must be a finite (3,) point in the scene frame, got {kw['viewpoint']!r}")
         kw["viewpoint"] = tuple(float(c) for c in vp)
     t0 = time.perf_counter()
-    poses, scores = _core.estimate_pose(model._impl, scene._impl, preset=method, seed=_seed(seed),
-                                        chains=int(chains), **kw)
+    poses, scores, verification = _core.estimate_pose(model._impl, scene._impl, preset=method, seed=_seed(seed),
+                                                      chains=int(chains), **kw)
     # Record the scoring so scores can be compared with pose_scores(..., saturation=...).
-    settings = {"saturation": 0.5 if method == "fast" else 0.0, **kw}
+    settings = {"saturation": 0.5 if method == "fast" else 0.0, "verify": method == "fast", **kw}
     return PoseEstimate(pose=poses[0], score=float(scores[0]), chains=poses, chain_scores=scores,
-                        seconds=time.perf_counter() - t0, method=method, settings=settings)
+                        seconds=time.perf_counter() - t0, method=method, settings=settings,
+                        chain_verification=verification)
 
 
 def pose_scores(model: R3S2Density, scene: R3S2Density, poses, *, saturation: float = 0.0) -> NDArray[np.float64]:
@@ -102,6 +115,23 @@ def pose_scores(model: R3S2Density, scene: R3S2Density, poses, *, saturation: fl
     scene supports (``saturation > 0``, contributions ``min(s/s_sat, 1)``)."""
     _check_models(model, scene)
     return _core.pose_scores(model._impl, scene._impl, as_rows(poses, 7, "poses"), float(saturation))
+
+
+def pose_verification(model: R3S2Density, scene: R3S2Density, poses, *, return_segments: bool = False):
+    """Segment-coverage verification score ``V`` of each pose ``(m, 7)`` (``graspdens_core::verify``).
+
+    The scene is cut into smooth segments (neighbours within 1.5 σ_t whose normals differ by
+    less than 20°). A moved model particle is explained by the segment of its nearest scene
+    particle when that lies within 1.5 σ_t with normals within 1.5 σ_r. With ``e_s`` the model
+    particles explained by segment ``s``, ``V = (1/|model|) Σ_s e_s · min(1, e_s / |s|)``: the
+    fraction of the model the scene supports, each segment counted in the proportion the model
+    covers it — so a model laid over part of a large clutter surface scores little, while a
+    partly occluded object whose visible surface it explains whole scores its visible fraction.
+    ``return_segments=True`` also returns the scene particles' segment labels ``(n,)``.
+    """
+    _check_models(model, scene)
+    v, labels = _core.pose_verification(model._impl, scene._impl, as_rows(poses, 7, "poses"))
+    return (v, np.asarray(labels, dtype=np.int64)) if return_segments else v
 
 
 @dataclass(frozen=True)

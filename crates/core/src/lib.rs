@@ -26,6 +26,7 @@ pub mod ppf;
 pub mod rng;
 pub mod rotation;
 pub mod special;
+pub mod verify;
 pub mod visibility;
 
 pub use appearance::Appearance;

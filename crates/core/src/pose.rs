@@ -28,6 +28,7 @@ use crate::parallel;
 use crate::ppf::{PpfModel, PpfParams};
 use crate::rng::Rng;
 use crate::rotation::{self, Pose, Vec3};
+use crate::verify::{SceneSegments, VerifyParams};
 use crate::visibility::{FreeSpace, Seen};
 use rayon::prelude::*;
 
@@ -77,6 +78,10 @@ pub struct PoseSearch {
     /// Point-to-plane ICP iterations polishing the best pose (0: none), pairs within
     /// 2.5 scene position bandwidths.
     pub icp_iterations: usize,
+    /// Hypothesis verification by segment coverage ([`crate::verify`]): point-pair hypotheses are
+    /// ranked by it, and the chains' bests with the best hypotheses, each ICP-polished, are
+    /// ordered by it (`false`: by the pose score, the reference behaviour).
+    pub verify: bool,
     pub seed: u64,
 }
 
@@ -109,13 +114,15 @@ impl PoseSearch {
             viewpoint: None,
             free_space_weight: 0.0,
             icp_iterations: 0,
+            verify: false,
             seed,
         }
     }
 
-    /// The project's defaults: a pool of point-pair-vote hypotheses from 600 scene points, robust
-    /// (saturated) scores, a 48-particle delayed-acceptance screen, 150 particles per score,
-    /// 600 steps per chain, and a greedy refinement of the two best chains.
+    /// The project's defaults: a pool of point-pair-vote hypotheses from 600 scene points ranked
+    /// by segment coverage, robust (saturated) scores, a 48-particle delayed-acceptance screen,
+    /// 150 particles per score, 600 steps per chain, a greedy refinement of the two best chains,
+    /// and the verification of the chains' bests and the best hypotheses after an ICP polish.
     pub fn fast(model_len: usize, diameter: f64, scene_bandwidth: f64, seed: u64) -> PoseSearch {
         PoseSearch {
             chains: 8,
@@ -130,6 +137,7 @@ impl PoseSearch {
             pool_size: 64,
             free_space_weight: 1.0,
             icp_iterations: 10,
+            verify: true,
             ..PoseSearch::reference(model_len, diameter, scene_bandwidth, seed)
         }
     }
@@ -184,14 +192,17 @@ impl PoseSearch {
     }
 }
 
-/// The best pose of one chain and its score (mean scene density at the moved model particles).
+/// The best pose of one chain and its score (mean scene density at the moved model particles),
+/// with its verification score `V` when the search verifies.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ChainResult {
     pub pose: Pose,
     pub score: f64,
+    pub verification: Option<f64>,
 }
 
-/// Result of a search: every chain's best, re-scored on all model particles, best first.
+/// Result of a search: every chain's best, re-scored on all model particles — and, when the
+/// search verifies, the best point-pair hypotheses too — best first.
 #[derive(Debug, Clone)]
 pub struct PoseEstimate {
     pub chains: Vec<ChainResult>,
@@ -324,6 +335,12 @@ const MAX_PARTNERS: usize = 200;
 /// Model particles ranking the point-pair hypotheses before the pool is chosen (fewer rank
 /// the true pose below clutter-fitting ones too often).
 const POOL_SCREEN_POINTS: usize = 120;
+/// The same with verification: the coverage estimate of a segment needs a few particles on it.
+const VERIFY_SCREEN_POINTS: usize = 300;
+/// Model particles of the second, finer verification ranking of the pool.
+const VERIFY_FINE_POINTS: usize = 600;
+/// Best pool hypotheses verified (after ICP) beside the chains' results.
+const VERIFIED_HYPOTHESES: usize = 8;
 
 /// Per-chain scratch buffers of the point-pair proposals.
 #[derive(Default)]
@@ -347,6 +364,8 @@ struct Context<'a> {
     ppf: Option<PpfModel>,
     /// Verified point-pair hypotheses, best first (empty: none made).
     pool: Vec<Pose>,
+    /// Smooth scene segments of the verification (`None`: the search does not verify).
+    segments: Option<SceneSegments>,
 }
 
 impl<'a> Context<'a> {
@@ -355,7 +374,7 @@ impl<'a> Context<'a> {
         scene: &'a R3S2Density,
         params: &'a PoseSearch,
         diameter: f64,
-    ) -> Self {
+    ) -> crate::Result<Self> {
         let mp = model.positions();
         let mut centroid = [0.0; 3];
         for p in mp {
@@ -377,7 +396,16 @@ impl<'a> Context<'a> {
                 PpfParams::for_diameter(diameter),
             )
         });
-        Context {
+        let segments = if params.verify {
+            let k = scene.kernel();
+            Some(SceneSegments::build(
+                scene,
+                VerifyParams::for_bandwidths(k.sigma_t, k.sigma_r),
+            )?)
+        } else {
+            None
+        };
+        Ok(Context {
             model,
             scene,
             params,
@@ -386,6 +414,15 @@ impl<'a> Context<'a> {
             scene_tree: KdTree::build(scene.positions()),
             ppf,
             pool: Vec::new(),
+            segments,
+        })
+    }
+
+    /// How hypotheses are ranked: verification `V` when the search verifies, else the pose score.
+    fn rank(&self, pose: &Pose, idx: &[u32], counts: &mut Vec<u32>) -> f64 {
+        match &self.segments {
+            Some(segs) => segs.score(self.model, pose, idx, counts),
+            None => score(self.model, self.scene, pose, idx, &self.scoring),
         }
     }
 
@@ -477,24 +514,29 @@ impl<'a> Context<'a> {
         let stride = (n / p.anchors).max(1);
         let anchors: Vec<usize> = (0..n).step_by(stride).collect();
         let m = self.model.len() as u32;
+        let (n_screen, n_fine) = if self.segments.is_some() {
+            (VERIFY_SCREEN_POINTS, VERIFY_FINE_POINTS)
+        } else {
+            (POOL_SCREEN_POINTS, p.model_points)
+        };
         let screen: Vec<u32> = (0..m)
-            .step_by(((m as usize) / POOL_SCREEN_POINTS).max(1))
+            .step_by(((m as usize) / n_screen.max(1)).max(1))
             .collect();
-        let (scene, scoring) = (self.scene, &self.scoring);
         let this = &*self;
         let mut hyps: Vec<(f64, usize, Pose)> = parallel::install(|| {
             anchors
                 .par_iter()
                 .with_min_len(16)
-                .map_init(Scratch::default, |scratch, &a| {
-                    let mut rng = Rng::stream(p.seed ^ 0xA11C_E5ED_5EED_0001, a as u64);
-                    this.vote_at(a, VOTES_PER_ANCHOR, &mut rng, scratch)
-                        .into_iter()
-                        .map(|(pose, _)| {
-                            (score(this.model, scene, &pose, &screen, scoring), a, pose)
-                        })
-                        .collect::<Vec<_>>()
-                })
+                .map_init(
+                    || (Scratch::default(), Vec::new()),
+                    |(scratch, counts), &a| {
+                        let mut rng = Rng::stream(p.seed ^ 0xA11C_E5ED_5EED_0001, a as u64);
+                        this.vote_at(a, VOTES_PER_ANCHOR, &mut rng, scratch)
+                            .into_iter()
+                            .map(|(pose, _)| (this.rank(&pose, &screen, counts), a, pose))
+                            .collect::<Vec<_>>()
+                    },
+                )
                 .flatten()
                 .collect()
         });
@@ -502,11 +544,11 @@ impl<'a> Context<'a> {
         // The screen is noisy: re-rank its best fourfold on more particles before keeping the pool.
         hyps.truncate(4 * p.pool_size);
         let fine: Vec<u32> = (0..m)
-            .step_by(((m as usize) / p.model_points.max(1)).max(1))
+            .step_by(((m as usize) / n_fine.max(1)).max(1))
             .collect();
         let mut ranked: Vec<(f64, usize, Pose)> = parallel::install(|| {
             hyps.par_iter()
-                .map(|h| (score(this.model, scene, &h.2, &fine, scoring), h.1, h.2))
+                .map_init(Vec::new, |counts, h| (this.rank(&h.2, &fine, counts), h.1, h.2))
                 .collect()
         });
         ranked.sort_by(|x, y| y.0.total_cmp(&x.0).then(x.1.cmp(&y.1)));
@@ -599,7 +641,7 @@ impl<'a> Context<'a> {
             n,
         );
         let mut head_score = mean(head, n1);
-        let mut best = ChainResult { pose: x, score: s };
+        let mut best = ChainResult { pose: x, score: s, verification: None };
         let (t0, t1) = p.temperature;
         let ((pt0, pt1), (pr0, pr1)) = (p.local_position, p.local_orientation);
         for step in 0..p.steps {
@@ -643,7 +685,7 @@ impl<'a> Context<'a> {
                 head = head_y;
                 head_score = mean(head, n1);
                 if s > best.score {
-                    best = ChainResult { pose: x, score: s };
+                    best = ChainResult { pose: x, score: s, verification: None };
                 }
             }
         }
@@ -665,8 +707,11 @@ pub fn vote_hypotheses(
             scene.len()
         ));
     }
-    let params = PoseSearch::fast(model.len(), diameter(model), scene.kernel().sigma_t, seed);
-    let ctx = Context::new(model, scene, &params, diameter(model));
+    let params = PoseSearch {
+        verify: false,
+        ..PoseSearch::fast(model.len(), diameter(model), scene.kernel().sigma_t, seed)
+    };
+    let ctx = Context::new(model, scene, &params, diameter(model))?;
     Ok(parallel::install(|| {
         anchors
             .par_iter()
@@ -728,13 +773,14 @@ pub fn estimate_pose(
             "the model's particles all lie at one point: its pose is undefined"
         ));
     }
-    let mut ctx = Context::new(model, scene, params, diam);
+    let mut ctx = Context::new(model, scene, params, diam)?;
     ctx.build_pool();
     let all: Vec<u32> = (0..model.len() as u32).collect();
     let scoring = &ctx.scoring;
     let rescore = |pose: Pose| ChainResult {
         pose,
         score: score(model, scene, &pose, &all, scoring),
+        verification: None,
     };
     let mut chains: Vec<(usize, ChainResult)> = parallel::install(|| {
         (0..params.chains)
@@ -759,26 +805,63 @@ pub fn estimate_pose(
         }
         chains.sort_by(|a, b| b.1.score.total_cmp(&a.1.score).then(a.0.cmp(&b.0)));
     }
-    // ICP polish of the best pose, kept unless it lowers the score by more than 2 % (the
-    // saturated score hardly sees sub-bandwidth gains; geometry does).
-    if params.icp_iterations > 0 {
-        let mp = model.positions();
-        let sub: Vec<Vec3> = mp
-            .iter()
-            .step_by((mp.len() / 500).max(1))
-            .copied()
-            .collect();
-        let best = chains[0].1;
-        let polished = crate::icp::point_to_plane(
-            &sub,
+    let mp = model.positions();
+    let icp_points: Vec<Vec3> = mp
+        .iter()
+        .step_by((mp.len() / 500).max(1))
+        .copied()
+        .collect();
+    let polish = |pose: Pose| {
+        crate::icp::point_to_plane(
+            &icp_points,
             scene.positions(),
             scene.orientations(),
             &ctx.scene_tree,
-            best.pose,
+            pose,
             2.5 * scene.kernel().sigma_t,
             params.icp_iterations,
-        );
-        let r = rescore(polished);
+        )
+    };
+    if let Some(segs) = &ctx.segments {
+        // Verification: the chains' bests and the best hypotheses (a chain's objective may lead
+        // it off the true pose onto clutter), each ICP-polished when that raises V, ranked by V.
+        let mut candidates: Vec<Pose> = chains.iter().map(|(_, r)| r.pose).collect();
+        candidates.extend(ctx.pool.iter().take(VERIFIED_HYPOTHESES).copied());
+        let mut verified: Vec<(usize, ChainResult)> = parallel::install(|| {
+            candidates
+                .par_iter()
+                .enumerate()
+                .map_init(Vec::new, |counts, (k, &pose)| {
+                    let mut v = segs.score(model, &pose, &all, counts);
+                    let mut best = pose;
+                    if params.icp_iterations > 0 {
+                        let polished = polish(pose);
+                        let vp = segs.score(model, &polished, &all, counts);
+                        if vp >= v {
+                            (best, v) = (polished, vp);
+                        }
+                    }
+                    let r = ChainResult {
+                        verification: Some(v),
+                        ..rescore(best)
+                    };
+                    (k, r)
+                })
+                .collect()
+        });
+        verified.sort_by(|a, b| {
+            let (va, vb) = (a.1.verification.unwrap_or(0.0), b.1.verification.unwrap_or(0.0));
+            vb.total_cmp(&va).then(a.0.cmp(&b.0))
+        });
+        return Ok(PoseEstimate {
+            chains: verified.into_iter().map(|(_, r)| r).collect(),
+        });
+    }
+    // ICP polish of the best pose, kept unless it lowers the score by more than 2 % (the
+    // saturated score hardly sees sub-bandwidth gains; geometry does).
+    if params.icp_iterations > 0 {
+        let best = chains[0].1;
+        let r = rescore(polish(best.pose));
         if r.score >= 0.98 * best.score {
             chains[0].1 = r;
         }

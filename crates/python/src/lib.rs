@@ -318,11 +318,11 @@ fn voxel_labels<'py>(
 }
 
 /// Annealed MCMC pose search of `model` in `scene` (both R3S2Density); returns the chains'
-/// (poses (c, 7), scores (c,)) best first.
+/// (poses (c, 7), scores (c,), verification scores (c,), NaN when not verified) best first.
 #[pyfunction]
 #[pyo3(signature = (model, scene, *, preset, seed, chains=None, steps=None, model_points=None, screen_points=None,
                     independent_fraction=None, temperature=None, anneal_fraction=None, local_position=None,
-                    local_orientation=None, proposals=None, refine_steps=None, saturation=None, anchors=None, pool_size=None, viewpoint=None, free_space_weight=None, icp_iterations=None))]
+                    local_orientation=None, proposals=None, refine_steps=None, saturation=None, anchors=None, pool_size=None, viewpoint=None, free_space_weight=None, icp_iterations=None, verify=None))]
 #[allow(clippy::too_many_arguments)]
 fn estimate_pose<'py>(
     py: Python<'py>,
@@ -347,7 +347,12 @@ fn estimate_pose<'py>(
     viewpoint: Option<[f64; 3]>,
     free_space_weight: Option<f64>,
     icp_iterations: Option<usize>,
-) -> PyResult<(Bound<'py, PyArray2<f64>>, Bound<'py, PyArray1<f64>>)> {
+    verify: Option<bool>,
+) -> PyResult<(
+    Bound<'py, PyArray2<f64>>,
+    Bound<'py, PyArray1<f64>>,
+    Bound<'py, PyArray1<f64>>,
+)> {
     use core::pose::{PoseSearch, Proposals};
     let (m, s) = (&model.inner, &scene.inner);
     let diam = core::pose::diameter(m);
@@ -409,6 +414,9 @@ fn estimate_pose<'py>(
     if let Some(v) = icp_iterations {
         p.icp_iterations = v;
     }
+    if let Some(v) = verify {
+        p.verify = v;
+    }
     if let Some(v) = proposals {
         p.proposals = match v {
             "single_point" => Proposals::SinglePoint,
@@ -425,7 +433,48 @@ fn estimate_pose<'py>(
         .map_err(value_error)?;
     let poses: Vec<f64> = est.chains.iter().flat_map(|c| c.pose.to_array()).collect();
     let scores: Vec<f64> = est.chains.iter().map(|c| c.score).collect();
-    Ok((to_2d(py, poses, 7), PyArray1::from_vec(py, scores)))
+    let verification: Vec<f64> = est
+        .chains
+        .iter()
+        .map(|c| c.verification.unwrap_or(f64::NAN))
+        .collect();
+    Ok((
+        to_2d(py, poses, 7),
+        PyArray1::from_vec(py, scores),
+        PyArray1::from_vec(py, verification),
+    ))
+}
+
+/// Segment-coverage verification scores `V` of poses (m, 7) of `model` in `scene`
+/// (graspdens_core::verify), with the scene's segment labels (n,).
+#[pyfunction]
+fn pose_verification<'py>(
+    py: Python<'py>,
+    model: &R3S2DensityCore,
+    scene: &R3S2DensityCore,
+    poses: PyReadonlyArray2<'py, f64>,
+) -> PyResult<(Bound<'py, PyArray1<f64>>, Bound<'py, PyArray1<u32>>)> {
+    let poses = poses_of(&poses, "poses")?;
+    let (m, s) = (&model.inner, &scene.inner);
+    let all: Vec<u32> = (0..m.len() as u32).collect();
+    let (scores, labels) = py
+        .detach(|| {
+            use rayon::prelude::*;
+            let k = s.kernel();
+            let segs = core::verify::SceneSegments::build(
+                s,
+                core::verify::VerifyParams::for_bandwidths(k.sigma_t, k.sigma_r),
+            )?;
+            let scores: Vec<f64> = core::parallel::install(|| {
+                poses
+                    .par_iter()
+                    .map_init(Vec::new, |counts, x| segs.score(m, x, &all, counts))
+                    .collect()
+            });
+            Ok::<_, core::InvalidInput>((scores, segs.labels()))
+        })
+        .map_err(value_error)?;
+    Ok((PyArray1::from_vec(py, scores), PyArray1::from_vec(py, labels)))
 }
 
 /// Pose scores of poses (m, 7): mean scene density at the moved model particles
@@ -529,6 +578,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(estimate_normals, m)?)?;
     m.add_function(wrap_pyfunction!(voxel_labels, m)?)?;
     m.add_function(wrap_pyfunction!(estimate_pose, m)?)?;
+    m.add_function(wrap_pyfunction!(pose_verification, m)?)?;
     m.add_function(wrap_pyfunction!(pose_scores, m)?)?;
     m.add_function(wrap_pyfunction!(vote_hypotheses, m)?)?;
     m.add_function(wrap_pyfunction!(kappa_from_angle, m)?)?;

@@ -1,0 +1,302 @@
+//! Pose-hypothesis verification by *segment coverage*: how much of the scene a posed model
+//! explains, counting a smooth scene surface only in the proportion the model covers it.
+//!
+//! The scene is cut once into smooth surface segments (region growing: particles closer than
+//! `r_s` whose axial normals differ by less than `θ_s` share a segment). A moved model particle
+//! `x ∘ y` is *explained* by segment `s` when its nearest scene particle lies within `r_e`, belongs
+//! to `s`, and their axial normals differ by less than `θ_e`. With `e_s` the explained particles of
+//! a set of `n` model particles that land on `s`, and `f = n / |model|` the fraction of the model
+//! they are, the verification score is
+//!
+//! ```text
+//! V(x) = (1/n) Σ_s e_s · min(1, e_s / (f |s|))
+//! ```
+//!
+//! Model and scene share one voxel grid, so a model patch and the scene patch it lies on hold
+//! about as many particles: `e_s / (f |s|)` estimates the fraction of `s` the model covers. A
+//! model that explains whole segments (its own visible surface, cut by occluders into pieces)
+//! scores the fraction of its particles it supports, like the robust pose score; a model laid
+//! on part of a large clutter surface — what overlap scores prefer under heavy occlusion — is
+//! discounted by the small fraction of that surface it covers. This is the *clutter* term of
+//! hypothesis verification (Aldoma et al., ECCV 2012: penalise unexplained scene points on the
+//! surfaces a hypothesis touches) in a form that a subset of model particles estimates without
+//! bias in `f`, so a cheap screen can rank thousands of point-pair hypotheses.
+
+use crate::density::R3S2Density;
+use crate::kdtree::KdTree;
+use crate::rotation::{self, Pose, Vec3};
+
+/// Radii and angles of the verification, in metres and radians.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct VerifyParams {
+    /// Segmentation: neighbour radius `r_s` and largest normal angle `θ_s`.
+    pub segment_radius: f64,
+    pub segment_angle: f64,
+    /// Explanation: largest distance `r_e` to the nearest scene particle and normal angle `θ_e`.
+    pub explain_radius: f64,
+    pub explain_angle: f64,
+}
+
+impl VerifyParams {
+    /// Defaults for scene bandwidths `σ_t` (m) and `σ_r` (rad): segments grow over 1.5 σ_t with
+    /// normals within 20° (a voxel-grid surface is 1 σ_t between neighbours; 20° separates a
+    /// crease from the curvature of an object a few voxels across); particles are explained
+    /// within 1.5 σ_t and 1.5 σ_r (the kernel's support at ≈ e^{−1.1}).
+    pub fn for_bandwidths(sigma_t: f64, sigma_r: f64) -> VerifyParams {
+        VerifyParams {
+            segment_radius: 1.5 * sigma_t,
+            segment_angle: 20f64.to_radians(),
+            explain_radius: 1.5 * sigma_t,
+            explain_angle: 1.5 * sigma_r,
+        }
+    }
+
+    fn validate(&self) -> crate::Result<()> {
+        for (name, v) in [
+            ("segment_radius", self.segment_radius),
+            ("segment_angle", self.segment_angle),
+            ("explain_radius", self.explain_radius),
+            ("explain_angle", self.explain_angle),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(crate::invalid!("{name} must be a positive number, got {v}"));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The scene's smooth segments and a nearest-particle index, built once per scene.
+#[derive(Debug, Clone)]
+pub struct SceneSegments {
+    params: VerifyParams,
+    tree: KdTree,
+    /// Scene positions and normals in tree order (contiguous leaves), and their segment.
+    positions: Vec<Vec3>,
+    normals: Vec<Vec3>,
+    segment: Vec<u32>,
+    /// Particles per segment.
+    sizes: Vec<u32>,
+    explain_cos: f64,
+}
+
+/// Union–find root with path halving.
+fn root(parent: &mut [u32], mut i: u32) -> u32 {
+    while parent[i as usize] != i {
+        let g = parent[parent[i as usize] as usize];
+        parent[i as usize] = g;
+        i = g;
+    }
+    i
+}
+
+impl SceneSegments {
+    /// Segment `scene` (region growing over the kd-tree, deterministic).
+    pub fn build(scene: &R3S2Density, params: VerifyParams) -> crate::Result<SceneSegments> {
+        params.validate()?;
+        let tree = KdTree::build(scene.positions());
+        let order = tree.order();
+        let positions: Vec<Vec3> = order
+            .iter()
+            .map(|&i| scene.positions()[i as usize])
+            .collect();
+        let normals: Vec<Vec3> = order
+            .iter()
+            .map(|&i| scene.orientations()[i as usize])
+            .collect();
+        let n = positions.len();
+        let (r2, cos_s) = (
+            params.segment_radius * params.segment_radius,
+            params.segment_angle.cos(),
+        );
+        let mut parent: Vec<u32> = (0..n as u32).collect();
+        for i in 0..n {
+            let (p, a) = (positions[i], normals[i]);
+            tree.for_each_leaf_near(&p, r2, |start, end| {
+                for j in start.max(i + 1)..end {
+                    let q = &positions[j];
+                    let d2 = (q[0] - p[0]).powi(2) + (q[1] - p[1]).powi(2) + (q[2] - p[2]).powi(2);
+                    if d2 <= r2 && rotation::dot3(&a, &normals[j]).abs() >= cos_s {
+                        let (ri, rj) = (root(&mut parent, i as u32), root(&mut parent, j as u32));
+                        if ri != rj {
+                            // The smaller index becomes the root: labels independent of visit order.
+                            parent[ri.max(rj) as usize] = ri.min(rj);
+                        }
+                    }
+                }
+            });
+        }
+        let mut label = vec![u32::MAX; n];
+        let mut sizes = Vec::new();
+        let mut segment = vec![0u32; n];
+        for i in 0..n {
+            let r = root(&mut parent, i as u32) as usize;
+            if label[r] == u32::MAX {
+                label[r] = sizes.len() as u32;
+                sizes.push(0);
+            }
+            segment[i] = label[r];
+            sizes[label[r] as usize] += 1;
+        }
+        Ok(SceneSegments {
+            params,
+            tree,
+            positions,
+            normals,
+            segment,
+            sizes,
+            explain_cos: params.explain_angle.cos(),
+        })
+    }
+
+    pub fn params(&self) -> &VerifyParams {
+        &self.params
+    }
+
+    /// Number of segments.
+    pub fn len(&self) -> usize {
+        self.sizes.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.sizes.is_empty()
+    }
+
+    /// Segment of each scene particle, in the scene's own particle order.
+    pub fn labels(&self) -> Vec<u32> {
+        let mut out = vec![0; self.segment.len()];
+        for (k, &i) in self.tree.order().iter().enumerate() {
+            out[i as usize] = self.segment[k];
+        }
+        out
+    }
+
+    /// The segment explaining a scene-frame particle `(p, n)`, if any: its nearest scene particle
+    /// within `r_e`, when their normals agree within `θ_e`.
+    #[inline]
+    fn explaining_segment(&self, p: &Vec3, n: &Vec3) -> Option<u32> {
+        let r = self.params.explain_radius;
+        let mut best = (r * r, usize::MAX);
+        let pos = &self.positions;
+        self.tree.for_each_leaf_near(p, best.0, |start, end| {
+            for j in start..end {
+                let q = &pos[j];
+                let d2 = (q[0] - p[0]).powi(2) + (q[1] - p[1]).powi(2) + (q[2] - p[2]).powi(2);
+                if d2 <= best.0 {
+                    best = (d2, j);
+                }
+            }
+        });
+        let j = best.1;
+        (j != usize::MAX && rotation::dot3(n, &self.normals[j]).abs() >= self.explain_cos)
+            .then(|| self.segment[j])
+    }
+
+    /// `V(x)` over the model particles `idx` (see the module docs); `scratch` holds one count
+    /// per segment between calls (any initial content, left zeroed).
+    pub fn score(
+        &self,
+        model: &R3S2Density,
+        x: &Pose,
+        idx: &[u32],
+        scratch: &mut Vec<u32>,
+    ) -> f64 {
+        if idx.is_empty() {
+            return 0.0;
+        }
+        scratch.clear();
+        scratch.resize(self.sizes.len(), 0);
+        let (mp, mo) = (model.positions(), model.orientations());
+        let mut touched: Vec<u32> = Vec::new();
+        for &i in idx {
+            let p = x.apply(&mp[i as usize]);
+            let n = rotation::rotate(&x.q, &mo[i as usize]);
+            if let Some(s) = self.explaining_segment(&p, &n) {
+                if scratch[s as usize] == 0 {
+                    touched.push(s);
+                }
+                scratch[s as usize] += 1;
+            }
+        }
+        let f = idx.len() as f64 / model.len() as f64;
+        let mut sum = 0.0;
+        for &s in &touched {
+            let e = scratch[s as usize] as f64;
+            sum += e * (e / (f * self.sizes[s as usize] as f64)).min(1.0);
+            scratch[s as usize] = 0;
+        }
+        sum / idx.len() as f64
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::kernel::{Kernel, KernelKind};
+
+    /// A square grid patch of `k × k` particles, spacing `h`, at height `z`, normal +z.
+    fn patch(x0: f64, k: usize, h: f64, z: f64, rows: &mut Vec<f64>) {
+        for a in 0..k {
+            for b in 0..k {
+                rows.extend([x0 + a as f64 * h, b as f64 * h, z, 0.0, 0.0, 1.0]);
+            }
+        }
+    }
+
+    fn density(rows: &[f64], h: f64) -> R3S2Density {
+        let k = Kernel::new(KernelKind::Gaussian, h, 0.3, 4.0).unwrap();
+        R3S2Density::from_rows(rows, None, k).unwrap()
+    }
+
+    #[test]
+    fn separate_surfaces_are_separate_segments() {
+        let h = 0.005;
+        let mut rows = Vec::new();
+        patch(0.0, 10, h, 0.0, &mut rows);
+        patch(0.2, 10, h, 0.0, &mut rows); // far away
+        // A patch touching the first one at a right angle: a crease.
+        for a in 0..10 {
+            for b in 0..10 {
+                rows.extend([-h, b as f64 * h, (a + 1) as f64 * h, 1.0, 0.0, 0.0]);
+            }
+        }
+        let scene = density(&rows, h);
+        let segs = SceneSegments::build(&scene, VerifyParams::for_bandwidths(h, 0.3)).unwrap();
+        assert_eq!(segs.len(), 3);
+        let labels = segs.labels();
+        assert!(labels[..100].iter().all(|&l| l == labels[0]));
+        assert!(labels[100..200].iter().all(|&l| l == labels[100]));
+        assert_ne!(labels[0], labels[100]);
+        assert_ne!(labels[0], labels[200]);
+    }
+
+    #[test]
+    fn covering_a_whole_segment_beats_covering_part_of_a_large_one() {
+        let h = 0.005;
+        // Scene: a small 6 × 6 patch (the object) and a large 30 × 30 one (clutter).
+        let mut rows = Vec::new();
+        patch(0.0, 6, h, 0.0, &mut rows);
+        patch(0.1, 30, h, 0.0, &mut rows);
+        let scene = density(&rows, h);
+        let segs = SceneSegments::build(&scene, VerifyParams::for_bandwidths(h, 0.3)).unwrap();
+        // Model: a 6 × 6 patch at the origin.
+        let mut mrows = Vec::new();
+        patch(0.0, 6, h, 0.0, &mut mrows);
+        let model = density(&mrows, h);
+        let all: Vec<u32> = (0..model.len() as u32).collect();
+        let mut scratch = Vec::new();
+        let on_object = segs.score(&model, &Pose::IDENTITY, &all, &mut scratch);
+        let on_clutter = Pose {
+            t: [0.15, 0.05, 0.0],
+            q: [1.0, 0.0, 0.0, 0.0],
+        };
+        let on_clutter = segs.score(&model, &on_clutter, &all, &mut scratch);
+        // Whole segment: every particle explained, coverage 1. Clutter: coverage 36/900.
+        assert!((on_object - 1.0).abs() < 1e-12, "{on_object}");
+        assert!((on_clutter - 36.0 / 900.0).abs() < 1e-12, "{on_clutter}");
+        // Half the model particles estimate the same coverage.
+        let half: Vec<u32> = (0..model.len() as u32).step_by(2).collect();
+        let est = segs.score(&model, &Pose::IDENTITY, &half, &mut scratch);
+        assert!((est - 1.0).abs() < 1e-12, "{est}");
+    }
+}
