@@ -59,8 +59,10 @@ def test_recovers_known_poses_in_cluttered_scenes(bunny, bunny_model, bunny_scen
         err = add_error(est.pose, sc.pose_gt, points)
         # The benchmark's success criterion (ADD < 0.1 diameter), at moderate occlusion.
         assert err < 0.1 * diameter, f"occlusion {sc.occlusion:.2f}: ADD {err * 1e3:.1f} mm"
-        assert est.chains.shape == (8, 7) and np.all(np.diff(est.chain_scores) <= 0)
-        assert est.score == est.chain_scores[0]
+        # Verified candidates: the 8 chains' bests and the 8 best point-pair hypotheses, ordered
+        # by their segment-coverage scores.
+        assert est.chains.shape == (16, 7) and np.all(np.diff(est.chain_verification) <= 0)
+        assert est.score == est.chain_scores[0] and est.verification == est.chain_verification[0]
 
 
 def test_same_result_for_any_thread_count(bunny_model, bunny_scenes, bunny):
@@ -73,6 +75,87 @@ def test_same_result_for_any_thread_count(bunny_model, bunny_scenes, bunny):
     assert np.array_equal(runs[0].chain_scores, runs[1].chain_scores)
     other = estimate_pose(bunny_model, scene, seed=4, chains=4, steps=300, refine_steps=50)
     assert not np.array_equal(other.chains, runs[0].chains)
+
+
+def _verification_by_numpy(model, scene, poses):
+    """Segment-coverage scores V computed independently (scipy kd-tree, connected components):
+    segments join particles within 1.5 σ_t with normals within 20°; a moved model particle is
+    explained by its nearest scene particle's segment within 1.5 σ_t and 1.5 σ_r;
+    V = (1/m) Σ_s e_s min(1, e_s / |s|)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+    from scipy.spatial import cKDTree
+
+    st, sr = scene.position_bandwidth, scene.orientation_bandwidth
+    sp, sn = scene.particles[:, :3], scene.particles[:, 3:]
+    tree = cKDTree(sp)
+    pairs = tree.query_pairs(1.5 * st, output_type="ndarray")
+    keep = np.abs(np.einsum("ij,ij->i", sn[pairs[:, 0]], sn[pairs[:, 1]])) >= math.cos(math.radians(20))
+    pairs = pairs[keep]
+    n = len(sp)
+    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
+    labels = connected_components(graph, directed=False)[1]
+    sizes = np.bincount(labels)
+    out = []
+    for pose in poses:
+        T = matrix_from_pose(pose)
+        p = model.particles[:, :3] @ T[:3, :3].T + T[:3, 3]
+        nrm = model.particles[:, 3:] @ T[:3, :3].T
+        d, j = tree.query(p, distance_upper_bound=1.5 * st)
+        ok = np.isfinite(d)
+        ok[ok] = np.abs(np.einsum("ij,ij->i", nrm[ok], sn[j[ok]])) >= math.cos(1.5 * sr)
+        e = np.bincount(labels[j[ok]], minlength=len(sizes)).astype(float)
+        out.append(np.sum(e * np.minimum(1.0, e / sizes)) / len(p))
+    return np.array(out), labels
+
+
+def test_pose_verification_matches_an_independent_computation(bunny, bunny_model, bunny_scenes):
+    voxel = visual.default_voxel(visual.cloud_diameter(bunny.vertices))
+    sc = bunny_scenes[1]
+    scene = _scene_model(sc, voxel)
+    rng = np.random.default_rng(11)
+    # The truth, small perturbations of it, and poses elsewhere in the scene.
+    poses = [sc.pose_gt]
+    for k in range(6):
+        axis = rng.normal(size=3)
+        dq = quat_from_axis_angle(axis / np.linalg.norm(axis), 0.05 * k)
+        from graspdens.conventions import quat_multiply
+
+        poses.append(np.r_[sc.pose_gt[:3] + rng.normal(scale=0.004, size=3), quat_multiply(dq, sc.pose_gt[3:])])
+    poses = np.array(poses)
+    got, labels = gd.pose.pose_verification(bunny_model, scene, poses, return_segments=True)
+    want, want_labels = _verification_by_numpy(bunny_model, scene, poses)
+    np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
+    # The same partition of the scene (labels may be numbered differently).
+    pairs = set(zip(labels.tolist(), want_labels.tolist()))
+    assert len(pairs) == len(set(labels.tolist())) == len(set(want_labels.tolist()))
+    # The truth explains the most; V is a fraction of the model.
+    assert np.argmax(got) == 0 and 0.0 < got[0] <= 1.0
+
+
+def test_verification_prefers_a_whole_small_surface_to_part_of_a_large_one():
+    """A box whose true pose shows only half of one face, and a large plane elsewhere: laid on
+    the plane, the box has one whole face supported — twice the supported fraction of the truth —
+    but covers a small part of the plane's segment, so V prefers the truth (by the coverage
+    ratio: 0.07 × 0.2 m face on a 0.5 × 0.5 m plane, ≈ 6 %)."""
+    voxel = 0.005
+    box = trimesh.creation.box(extents=[0.07, 0.07, 0.2])
+    model = visual.mesh_surface_model(box, voxel=voxel, seed=0)
+    rng = np.random.default_rng(0)
+    face = np.c_[np.full(2000, 0.035), rng.uniform(-0.035, 0.035, 2000), rng.uniform(-0.1, 0.0, 2000)]
+    plane = np.c_[rng.uniform(0.5, 1.0, 40000), rng.uniform(-0.25, 0.25, 40000), np.full(40000, -0.5)]
+    normals = np.r_[np.tile([1.0, 0.0, 0.0], (len(face), 1)), np.tile([0.0, 0.0, 1.0], (len(plane), 1))]
+    scene = visual.surface_model(np.r_[face, plane], normals, voxel=voxel)
+    truth = np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
+    # The −x face (0.07 × 0.2 m) down on the plane.
+    lying = np.r_[[0.75, 0.0, -0.5 + 0.035], quat_from_axis_angle([0.0, 1.0, 0.0], -math.pi / 2)]
+    poses = np.array([truth, lying])
+    supported = gd.pose.pose_scores(model, scene, poses, saturation=0.5)
+    v = gd.pose.pose_verification(model, scene, poses)
+    assert supported[1] > 1.5 * supported[0], supported
+    # The truth explains its whole segment: V is its supported fraction; lying: discounted.
+    assert v[0] == pytest.approx(supported[0], rel=0.1) and v[1] < 0.1 * supported[1], (v, supported)
+    assert v[0] > 5 * v[1]
 
 
 # ----------------------------------------------------------------------------- recognition

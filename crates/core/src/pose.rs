@@ -548,7 +548,9 @@ impl<'a> Context<'a> {
             .collect();
         let mut ranked: Vec<(f64, usize, Pose)> = parallel::install(|| {
             hyps.par_iter()
-                .map_init(Vec::new, |counts, h| (this.rank(&h.2, &fine, counts), h.1, h.2))
+                .map_init(Vec::new, |counts, h| {
+                    (this.rank(&h.2, &fine, counts), h.1, h.2)
+                })
                 .collect()
         });
         ranked.sort_by(|x, y| y.0.total_cmp(&x.0).then(x.1.cmp(&y.1)));
@@ -641,7 +643,11 @@ impl<'a> Context<'a> {
             n,
         );
         let mut head_score = mean(head, n1);
-        let mut best = ChainResult { pose: x, score: s, verification: None };
+        let mut best = ChainResult {
+            pose: x,
+            score: s,
+            verification: None,
+        };
         let (t0, t1) = p.temperature;
         let ((pt0, pt1), (pr0, pr1)) = (p.local_position, p.local_orientation);
         for step in 0..p.steps {
@@ -685,7 +691,11 @@ impl<'a> Context<'a> {
                 head = head_y;
                 head_score = mean(head, n1);
                 if s > best.score {
-                    best = ChainResult { pose: x, score: s, verification: None };
+                    best = ChainResult {
+                        pose: x,
+                        score: s,
+                        verification: None,
+                    };
                 }
             }
         }
@@ -850,7 +860,10 @@ pub fn estimate_pose(
                 .collect()
         });
         verified.sort_by(|a, b| {
-            let (va, vb) = (a.1.verification.unwrap_or(0.0), b.1.verification.unwrap_or(0.0));
+            let (va, vb) = (
+                a.1.verification.unwrap_or(0.0),
+                b.1.verification.unwrap_or(0.0),
+            );
             vb.total_cmp(&va).then(a.0.cmp(&b.0))
         });
         return Ok(PoseEstimate {

@@ -21,7 +21,12 @@
 //! hypothesis verification (Aldoma et al., ECCV 2012: penalise unexplained scene points on the
 //! surfaces a hypothesis touches) in a form that a subset of model particles estimates without
 //! bias in `f`, so a cheap screen can rank thousands of point-pair hypotheses.
+//!
+//! When model and scene both carry colours ([`crate::appearance`]), a particle is explained
+//! only if its colour pair is also within `1.5 σ_c` of the scene particle's (the appearance
+//! factor above `e^{−1.1}`), as the pose score counts colour.
 
+use crate::appearance::{self, ColourPair};
 use crate::density::R3S2Density;
 use crate::kdtree::KdTree;
 use crate::rotation::{self, Pose, Vec3};
@@ -78,6 +83,9 @@ pub struct SceneSegments {
     /// Particles per segment.
     sizes: Vec<u32>,
     explain_cos: f64,
+    /// Scene colours in tree order and the largest squared colour distance explained
+    /// (`(1.5 σ_c)²`), when the scene has colours.
+    colours: Option<(Vec<ColourPair>, f64)>,
 }
 
 /// Union–find root with path halving.
@@ -138,7 +146,12 @@ impl SceneSegments {
             segment[i] = label[r];
             sizes[label[r] as usize] += 1;
         }
+        let colours = scene.appearance().map(|a| {
+            let c: Vec<ColourPair> = order.iter().map(|&i| *a.colour(i as usize)).collect();
+            (c, (1.5 * a.sigma_c()).powi(2))
+        });
         Ok(SceneSegments {
+            colours,
             params,
             tree,
             positions,
@@ -171,10 +184,11 @@ impl SceneSegments {
         out
     }
 
-    /// The segment explaining a scene-frame particle `(p, n)`, if any: its nearest scene particle
-    /// within `r_e`, when their normals agree within `θ_e`.
+    /// The segment explaining a scene-frame particle `(p, n)` of colour `c`, if any: its nearest
+    /// scene particle within `r_e`, when their normals agree within `θ_e` (and their colours
+    /// within `1.5 σ_c`, when both have one).
     #[inline]
-    fn explaining_segment(&self, p: &Vec3, n: &Vec3) -> Option<u32> {
+    fn explaining_segment(&self, p: &Vec3, n: &Vec3, c: Option<&ColourPair>) -> Option<u32> {
         let r = self.params.explain_radius;
         let mut best = (r * r, usize::MAX);
         let pos = &self.positions;
@@ -188,30 +202,32 @@ impl SceneSegments {
             }
         });
         let j = best.1;
-        (j != usize::MAX && rotation::dot3(n, &self.normals[j]).abs() >= self.explain_cos)
-            .then(|| self.segment[j])
+        let colour_ok = || match (c, &self.colours) {
+            (Some(c), Some((sc, max_d2))) => appearance::distance2(c, &sc[j]) <= *max_d2,
+            _ => true,
+        };
+        (j != usize::MAX
+            && rotation::dot3(n, &self.normals[j]).abs() >= self.explain_cos
+            && colour_ok())
+        .then(|| self.segment[j])
     }
 
     /// `V(x)` over the model particles `idx` (see the module docs); `scratch` holds one count
     /// per segment between calls (any initial content, left zeroed).
-    pub fn score(
-        &self,
-        model: &R3S2Density,
-        x: &Pose,
-        idx: &[u32],
-        scratch: &mut Vec<u32>,
-    ) -> f64 {
+    pub fn score(&self, model: &R3S2Density, x: &Pose, idx: &[u32], scratch: &mut Vec<u32>) -> f64 {
         if idx.is_empty() {
             return 0.0;
         }
         scratch.clear();
         scratch.resize(self.sizes.len(), 0);
         let (mp, mo) = (model.positions(), model.orientations());
+        let colours = model.appearance().filter(|_| self.colours.is_some());
         let mut touched: Vec<u32> = Vec::new();
         for &i in idx {
             let p = x.apply(&mp[i as usize]);
             let n = rotation::rotate(&x.q, &mo[i as usize]);
-            if let Some(s) = self.explaining_segment(&p, &n) {
+            let c = colours.map(|a| a.colour(i as usize));
+            if let Some(s) = self.explaining_segment(&p, &n, c) {
                 if scratch[s as usize] == 0 {
                     touched.push(s);
                 }
@@ -254,7 +270,7 @@ mod tests {
         let mut rows = Vec::new();
         patch(0.0, 10, h, 0.0, &mut rows);
         patch(0.2, 10, h, 0.0, &mut rows); // far away
-        // A patch touching the first one at a right angle: a crease.
+                                           // A patch touching the first one at a right angle: a crease.
         for a in 0..10 {
             for b in 0..10 {
                 rows.extend([-h, b as f64 * h, (a + 1) as f64 * h, 1.0, 0.0, 0.0]);
@@ -298,5 +314,37 @@ mod tests {
         let half: Vec<u32> = (0..model.len() as u32).step_by(2).collect();
         let est = segs.score(&model, &Pose::IDENTITY, &half, &mut scratch);
         assert!((est - 1.0).abs() < 1e-12, "{est}");
+    }
+
+    #[test]
+    fn colours_must_agree_when_both_sides_have_them() {
+        let h = 0.005;
+        let mut rows = Vec::new();
+        patch(0.0, 6, h, 0.0, &mut rows);
+        let colour = |c: [f64; 3], n: usize| {
+            crate::Appearance::new(vec![[c[0], c[1], c[2], c[0], c[1], c[2]]; n], 0.1).unwrap()
+        };
+        let red = density(&rows, h)
+            .with_appearance(Some(colour([1.0, 0.0, 0.0], 36)))
+            .unwrap();
+        let blue = density(&rows, h)
+            .with_appearance(Some(colour([0.0, 0.0, 1.0], 36)))
+            .unwrap();
+        let all: Vec<u32> = (0..36).collect();
+        let mut scratch = Vec::new();
+        let params = VerifyParams::for_bandwidths(h, 0.3);
+        let on_red = SceneSegments::build(&red, params).unwrap();
+        let on_blue = SceneSegments::build(&blue, params).unwrap();
+        assert_eq!(on_red.score(&red, &Pose::IDENTITY, &all, &mut scratch), 1.0);
+        assert_eq!(
+            on_blue.score(&red, &Pose::IDENTITY, &all, &mut scratch),
+            0.0
+        );
+        // A colour-blind model is explained by geometry alone.
+        let plain = density(&rows, h);
+        assert_eq!(
+            on_blue.score(&plain, &Pose::IDENTITY, &all, &mut scratch),
+            1.0
+        );
     }
 }

@@ -474,7 +474,10 @@ fn pose_verification<'py>(
             Ok::<_, core::InvalidInput>((scores, segs.labels()))
         })
         .map_err(value_error)?;
-    Ok((PyArray1::from_vec(py, scores), PyArray1::from_vec(py, labels)))
+    Ok((
+        PyArray1::from_vec(py, scores),
+        PyArray1::from_vec(py, labels),
+    ))
 }
 
 /// Pose scores of poses (m, 7): mean scene density at the moved model particles
