@@ -79,9 +79,9 @@ def test_same_result_for_any_thread_count(bunny_model, bunny_scenes, bunny):
 
 def _verification_by_numpy(model, scene, poses):
     """Segment-coverage scores V computed independently (scipy kd-tree, connected components):
-    segments join particles within 1.5 σ_t with normals within 20°; a moved model particle is
+    segments join particles within 1.5 σ_t with normals within 10°; a moved model particle is
     explained by its nearest scene particle's segment within 1.5 σ_t and 1.5 σ_r;
-    V = (1/m) Σ_s e_s min(1, e_s / |s|)."""
+    V = (1/m) Σ_s e_s min(1, u_s / |s|), u_s the distinct scene particles of s explaining."""
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
     from scipy.spatial import cKDTree
@@ -90,7 +90,7 @@ def _verification_by_numpy(model, scene, poses):
     sp, sn = scene.particles[:, :3], scene.particles[:, 3:]
     tree = cKDTree(sp)
     pairs = tree.query_pairs(1.5 * st, output_type="ndarray")
-    keep = np.abs(np.einsum("ij,ij->i", sn[pairs[:, 0]], sn[pairs[:, 1]])) >= math.cos(math.radians(20))
+    keep = np.abs(np.einsum("ij,ij->i", sn[pairs[:, 0]], sn[pairs[:, 1]])) >= math.cos(math.radians(10))
     pairs = pairs[keep]
     n = len(sp)
     graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
@@ -105,7 +105,8 @@ def _verification_by_numpy(model, scene, poses):
         ok = np.isfinite(d)
         ok[ok] = np.abs(np.einsum("ij,ij->i", nrm[ok], sn[j[ok]])) >= math.cos(1.5 * sr)
         e = np.bincount(labels[j[ok]], minlength=len(sizes)).astype(float)
-        out.append(np.sum(e * np.minimum(1.0, e / sizes)) / len(p))
+        u = np.bincount(labels[np.unique(j[ok])], minlength=len(sizes)).astype(float)
+        out.append(np.sum(e * np.minimum(1.0, u / sizes)) / len(p))
     return np.array(out), labels
 
 
@@ -295,5 +296,7 @@ def test_pose_command_writes_json_and_png(shared_data, tmp_path):
     m = np.array(doc["matrix"])
     assert np.allclose(m, matrix_from_pose(doc["pose"])) and np.allclose(m[:3, :3] @ m[:3, :3].T, np.eye(3))
     assert doc["settings"]["voxel"] > 0 and doc["settings"]["model_units"] == "mm"
+    # Verified candidates (2 chains + 8 hypotheses), best first by verification.
+    assert len(doc["chain_verification"]) == 10 and doc["verification"] == max(doc["chain_verification"])
     assert not list(tmp_path.glob(".*"))  # no temporary file left behind
     assert main(["pose", str(tmp_path / "missing.ply"), str(nuklei / "spray_view.pcd")]) == 2

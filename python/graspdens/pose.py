@@ -6,12 +6,14 @@ MCMC with parallel chains in the Rust core. Two presets:
 * ``method="reference"`` — Nuklei's algorithm and defaults (8 chains, n = min(|model|, 1000)
   particles per score, 10·n steps, 75 % single-point independent proposals, T from 0.5 to 0.05
   over the first 20 % of the chain);
-* ``method="fast"`` (default) — point-pair independent proposals, robust scores (each model
-  particle contributes ``min(s(x)/s_sat, 1)``, ``s_sat`` half the scene's median self-density, so
-  the score is the fraction of the model the scene supports and dense clutter cannot outweigh a
-  partly seen object), delayed acceptance on a 48-particle screen, 300 particles per score,
-  600 steps per chain, a greedy refinement of the two best chains and a point-to-plane ICP
-  polish of the best pose.
+* ``method="fast"`` (default) — point-pair-vote hypotheses ranked by segment-coverage
+  verification (:func:`pose_verification`), chains started from the best of them with robust
+  scores (each model particle contributes ``min(s(x)/s_sat, 1)``, ``s_sat`` half the scene's
+  median self-density, so the score is the fraction of the model the scene supports and dense
+  clutter cannot outweigh a partly seen object), delayed acceptance on a 48-particle screen,
+  150 particles per score, 600 steps per chain, a greedy refinement of the two best chains, then
+  the chains' bests and the 8 best hypotheses polished by point-to-plane ICP and ordered by
+  verification (``verify=False`` skips it). ``docs/vision.md`` explains each stage and why.
 
 Every preset value can be overridden by keyword (``steps=``, ``model_points=``, …). Results are
 identical for a seed whatever the number of threads.

@@ -100,12 +100,16 @@ def run(args: argparse.Namespace) -> int:
 
     pose = [float(v) for v in est.pose]
     print("pose  x y z qw qx qy qz (model → scene, metres):", " ".join(f"{v:.6g}" for v in pose))
-    print(f"score {est.score:.6g}   search {est.seconds:.2f} s   models {t_models:.2f} s   "
+    verified = None if np.isnan(est.verification) else est.verification
+    shown = "" if verified is None else f"   verification {verified:.3g}"
+    print(f"score {est.score:.6g}{shown}   search {est.seconds:.2f} s   models {t_models:.2f} s   "
           f"({len(model)} model / {len(scene)} scene particles, voxel {voxel * 1e3:.2f} mm)")
     if args.out:
         _write_json_atomic(args.out, {
-            "pose": pose, "matrix": est.matrix.tolist(), "score": est.score,
-            "chain_scores": est.chain_scores.tolist(), "seconds": est.seconds,
+            "pose": pose, "matrix": est.matrix.tolist(), "score": est.score, "verification": verified,
+            "chain_scores": est.chain_scores.tolist(),
+            "chain_verification": None if verified is None else est.chain_verification.tolist(),
+            "seconds": est.seconds,
             "model_seconds": t_models, "graspdens": __version__,
             "settings": {"model": str(args.model), "scene": str(args.scene), "method": args.method,
                          "seed": args.seed, "chains": args.chains, "voxel": voxel,

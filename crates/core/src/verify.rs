@@ -5,15 +5,16 @@
 //! `r_s` whose axial normals differ by less than `θ_s` share a segment). A moved model particle
 //! `x ∘ y` is *explained* by segment `s` when its nearest scene particle lies within `r_e`, belongs
 //! to `s`, and their axial normals differ by less than `θ_e`. With `e_s` the explained particles of
-//! a set of `n` model particles that land on `s`, and `f = n / |model|` the fraction of the model
-//! they are, the verification score is
+//! a set of `n` model particles that land on `s`, `u_s` the distinct scene particles of `s` they
+//! land on, and `f = n / |model|` the fraction of the model they are, the verification score is
 //!
 //! ```text
-//! V(x) = (1/n) Σ_s e_s · min(1, e_s / (f |s|))
+//! V(x) = (1/n) Σ_s e_s · min(1, u_s / (f |s|))
 //! ```
 //!
-//! Model and scene share one voxel grid, so a model patch and the scene patch it lies on hold
-//! about as many particles: `e_s / (f |s|)` estimates the fraction of `s` the model covers. A
+//! `u_s / |s|` is the fraction of `s` the model covers (exactly, with every model particle, when
+//! the model is at least as dense as the scene; a subset of model particles on the scene's voxel
+//! grid lands on distinct scene particles, hence the division by `f`). A
 //! model that explains whole segments (its own visible surface, cut by occluders into pieces)
 //! scores the fraction of its particles it supports, like the robust pose score; a model laid
 //! on part of a large clutter surface — what overlap scores prefer under heavy occlusion — is
@@ -44,13 +45,14 @@ pub struct VerifyParams {
 
 impl VerifyParams {
     /// Defaults for scene bandwidths `σ_t` (m) and `σ_r` (rad): segments grow over 1.5 σ_t with
-    /// normals within 20° (a voxel-grid surface is 1 σ_t between neighbours; 20° separates a
-    /// crease from the curvature of an object a few voxels across); particles are explained
-    /// within 1.5 σ_t and 1.5 σ_r (the kernel's support at ≈ e^{−1.1}).
+    /// normals within 10° (a voxel-grid surface is 1 σ_t between neighbours; at 20° the PCA
+    /// normals of a noisy Kinect frame turn smoothly enough across a box's crease to merge a
+    /// carton with the table it stands on — PCL's milk scene); particles are explained within
+    /// 1.5 σ_t and 1.5 σ_r (the kernel's support at ≈ e^{−1.1}).
     pub fn for_bandwidths(sigma_t: f64, sigma_r: f64) -> VerifyParams {
         VerifyParams {
             segment_radius: 1.5 * sigma_t,
-            segment_angle: 20f64.to_radians(),
+            segment_angle: 10f64.to_radians(),
             explain_radius: 1.5 * sigma_t,
             explain_angle: 1.5 * sigma_r,
         }
@@ -188,7 +190,12 @@ impl SceneSegments {
     /// scene particle within `r_e`, when their normals agree within `θ_e` (and their colours
     /// within `1.5 σ_c`, when both have one).
     #[inline]
-    fn explaining_segment(&self, p: &Vec3, n: &Vec3, c: Option<&ColourPair>) -> Option<u32> {
+    fn explaining_segment(
+        &self,
+        p: &Vec3,
+        n: &Vec3,
+        c: Option<&ColourPair>,
+    ) -> Option<(u32, usize)> {
         let r = self.params.explain_radius;
         let mut best = (r * r, usize::MAX);
         let pos = &self.positions;
@@ -209,17 +216,39 @@ impl SceneSegments {
         (j != usize::MAX
             && rotation::dot3(n, &self.normals[j]).abs() >= self.explain_cos
             && colour_ok())
-        .then(|| self.segment[j])
+        .then(|| (self.segment[j], j))
     }
 
-    /// `V(x)` over the model particles `idx` (see the module docs); `scratch` holds one count
-    /// per segment between calls (any initial content, left zeroed).
-    pub fn score(&self, model: &R3S2Density, x: &Pose, idx: &[u32], scratch: &mut Vec<u32>) -> f64 {
+    /// `V(x)` over the model particles `idx` (see the module docs); `scratch` is reusable
+    /// working memory (one per thread).
+    pub fn score(
+        &self,
+        model: &R3S2Density,
+        x: &Pose,
+        idx: &[u32],
+        scratch: &mut VerifyScratch,
+    ) -> f64 {
         if idx.is_empty() {
             return 0.0;
         }
-        scratch.clear();
-        scratch.resize(self.sizes.len(), 0);
+        let n_scene = self.positions.len();
+        let VerifyScratch {
+            explained: counts,
+            distinct,
+            stamp,
+            generation,
+        } = scratch;
+        counts.clear();
+        counts.resize(self.sizes.len(), 0);
+        distinct.clear();
+        distinct.resize(self.sizes.len(), 0);
+        if stamp.len() != n_scene || *generation == u32::MAX {
+            stamp.clear();
+            stamp.resize(n_scene, 0);
+            *generation = 0;
+        }
+        *generation += 1;
+        let g = *generation;
         let (mp, mo) = (model.positions(), model.orientations());
         let colours = model.appearance().filter(|_| self.colours.is_some());
         let mut touched: Vec<u32> = Vec::new();
@@ -227,22 +256,37 @@ impl SceneSegments {
             let p = x.apply(&mp[i as usize]);
             let n = rotation::rotate(&x.q, &mo[i as usize]);
             let c = colours.map(|a| a.colour(i as usize));
-            if let Some(s) = self.explaining_segment(&p, &n, c) {
-                if scratch[s as usize] == 0 {
-                    touched.push(s);
+            if let Some((s, j)) = self.explaining_segment(&p, &n, c) {
+                let s = s as usize;
+                if counts[s] == 0 {
+                    touched.push(s as u32);
                 }
-                scratch[s as usize] += 1;
+                counts[s] += 1;
+                if stamp[j] != g {
+                    stamp[j] = g;
+                    distinct[s] += 1;
+                }
             }
         }
         let f = idx.len() as f64 / model.len() as f64;
         let mut sum = 0.0;
         for &s in &touched {
-            let e = scratch[s as usize] as f64;
-            sum += e * (e / (f * self.sizes[s as usize] as f64)).min(1.0);
-            scratch[s as usize] = 0;
+            let s = s as usize;
+            let coverage = distinct[s] as f64 / (f * self.sizes[s] as f64);
+            sum += counts[s] as f64 * coverage.min(1.0);
         }
         sum / idx.len() as f64
     }
+}
+
+/// Working memory of [`SceneSegments::score`]: counts per segment and a stamp per scene
+/// particle (so distinct particles are counted without clearing a table per call).
+#[derive(Debug, Default, Clone)]
+pub struct VerifyScratch {
+    explained: Vec<u32>,
+    distinct: Vec<u32>,
+    stamp: Vec<u32>,
+    generation: u32,
 }
 
 #[cfg(test)]
@@ -300,7 +344,7 @@ mod tests {
         patch(0.0, 6, h, 0.0, &mut mrows);
         let model = density(&mrows, h);
         let all: Vec<u32> = (0..model.len() as u32).collect();
-        let mut scratch = Vec::new();
+        let mut scratch = VerifyScratch::default();
         let on_object = segs.score(&model, &Pose::IDENTITY, &all, &mut scratch);
         let on_clutter = Pose {
             t: [0.15, 0.05, 0.0],
@@ -331,7 +375,7 @@ mod tests {
             .with_appearance(Some(colour([0.0, 0.0, 1.0], 36)))
             .unwrap();
         let all: Vec<u32> = (0..36).collect();
-        let mut scratch = Vec::new();
+        let mut scratch = VerifyScratch::default();
         let params = VerifyParams::for_bandwidths(h, 0.3);
         let on_red = SceneSegments::build(&red, params).unwrap();
         let on_blue = SceneSegments::build(&blue, params).unwrap();

@@ -468,7 +468,9 @@ fn pose_verification<'py>(
             let scores: Vec<f64> = core::parallel::install(|| {
                 poses
                     .par_iter()
-                    .map_init(Vec::new, |counts, x| segs.score(m, x, &all, counts))
+                    .map_init(core::verify::VerifyScratch::default, |counts, x| {
+                        segs.score(m, x, &all, counts)
+                    })
                     .collect()
             });
             Ok::<_, core::InvalidInput>((scores, segs.labels()))
