@@ -12,12 +12,13 @@ Metrics (``pose_metrics.py``): ADD, ADI, rotation and translation errors; succes
 ADD < 0.1 × diameter; strict success if rotation < 5° and translation < 0.05 × diameter.
 
     python benches/bench_pose.py --scenes 10 --out benches/results/pose.json
-    python benches/bench_pose.py --scenes 40 --methods graspdens-fast open3d-fpfh-ransac-icp
+    python benches/bench_pose.py --scenes 40 --reference-scenes 10 --remove-plane   # README table
 
 Methods: graspdens' "fast" and "reference" presets (``_graspdens`` below: the one place where
-graspdens' estimator is called) and ``pose_peers.PEERS``. The reference preset takes ≈ 20 s a
-scene on 2 cores, the others ≈ 1 s: the default run (10 + 10 scenes, 4 real scans, three
-methods) takes about 10 minutes. A method that is not available is reported and skipped.
+graspdens' estimator is called) and ``pose_peers.PEERS``. The reference preset takes ≈ 10 s a
+scene on 2 cores, the others < 1 s: the default run (10 + 10 scenes, 4 real scans, three
+methods) takes about 5 minutes, the README's (40 + 40, reference on 10 + 10) about 7. A method
+that is not available is reported and skipped.
 """
 
 from __future__ import annotations
@@ -177,6 +178,9 @@ def print_real(records):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenes", type=int, default=10, help="scenes per synthetic setting (0: none)")
+    ap.add_argument("--reference-scenes", type=int, default=None,
+                    help="scenes per setting for graspdens-reference (≈ 10 s each), evenly spread over "
+                         "the others' (default: all of them)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--methods", nargs="*", default=list(METHODS), choices=list(METHODS))
     ap.add_argument("--no-real", action="store_true", help="skip the real-scan cases")
@@ -212,7 +216,11 @@ def main(argv=None):
 
     records, skipped = [], {}
     for name in args.methods:
-        for case in cases:
+        mine = cases
+        if name == "graspdens-reference" and args.reference_scenes is not None:
+            synthetic = [c for c in cases if not c["setting"].startswith("real-")]
+            mine = _subsample(synthetic, args.reference_scenes) + [c for c in cases if c["setting"].startswith("real-")]
+        for case in mine:
             m_pts, m_nrm = case.get("model_pts", model_pts), case.get("model_nrm", model_nrm)
             diam = case.get("diameter", diameter)
             rec = {"method": name, "setting": case["setting"], "index": case["index"],
@@ -255,7 +263,8 @@ def main(argv=None):
         print_real(real)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     meta = {"date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "seed": args.seed,
-            "scenes_per_setting": args.scenes, "remove_plane": args.remove_plane, "diameter": diameter, "model_points": MODEL_POINTS,
+            "scenes_per_setting": args.scenes, "reference_scenes_per_setting": args.reference_scenes,
+            "remove_plane": args.remove_plane, "diameter": diameter, "model_points": MODEL_POINTS,
             "scene_generation_s": scene_seconds, "python": platform.python_version(),
             "machine": platform.machine(), "skipped": skipped}
     args.out.write_text(json.dumps({"meta": meta, "summary": summary, "records": records}, indent=1))

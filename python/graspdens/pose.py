@@ -123,9 +123,11 @@ def pose_verification(model: R3S2Density, scene: R3S2Density, poses, *, return_s
     """Segment-coverage verification score ``V`` of each pose ``(m, 7)`` (``graspdens_core::verify``).
 
     The scene is cut into smooth segments (neighbours within 1.5 σ_t whose normals differ by
-    less than 20°). A moved model particle is explained by the segment of its nearest scene
-    particle when that lies within 1.5 σ_t with normals within 1.5 σ_r. With ``e_s`` the model
-    particles explained by segment ``s``, ``V = (1/|model|) Σ_s e_s · min(1, e_s / |s|)``: the
+    less than 10°). A moved model particle is explained by the segment of its nearest scene
+    particle when that lies within 1.5 σ_t with normals within 1.5 σ_r (and colours within
+    1.5 σ_c when both carry colours). With ``e_s`` the model particles explained by segment ``s``
+    and ``u_s`` the distinct scene particles they land on,
+    ``V = (1/|model|) Σ_s e_s · min(1, u_s / |s|)``: the
     fraction of the model the scene supports, each segment counted in the proportion the model
     covers it — so a model laid over part of a large clutter surface scores little, while a
     partly occluded object whose visible surface it explains whole scores its visible fraction.

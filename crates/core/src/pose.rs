@@ -821,22 +821,24 @@ pub fn estimate_pose(
         .step_by((mp.len() / 500).max(1))
         .copied()
         .collect();
-    let polish = |pose: Pose| {
+    // Point-to-plane ICP of `pose`, pairs within `radius` metres.
+    let polish = |pose: Pose, radius: f64, iterations: usize| {
         crate::icp::point_to_plane(
             &icp_points,
             scene.positions(),
             scene.orientations(),
             &ctx.scene_tree,
             pose,
-            2.5 * scene.kernel().sigma_t,
-            params.icp_iterations,
+            radius,
+            iterations,
         )
     };
     if let Some(segs) = &ctx.segments {
         // Verification: the chains' bests and the best hypotheses (a chain's objective may lead
-        // it off the true pose onto clutter), each ICP-polished when that raises V, ranked by V.
+        // it off the true pose onto clutter), each ICP-polished, ranked by V.
         let mut candidates: Vec<Pose> = chains.iter().map(|(_, r)| r.pose).collect();
         candidates.extend(ctx.pool.iter().take(VERIFIED_HYPOTHESES).copied());
+        let st = scene.kernel().sigma_t;
         let mut verified: Vec<(usize, ChainResult)> = parallel::install(|| {
             candidates
                 .par_iter()
@@ -845,10 +847,23 @@ pub fn estimate_pose(
                     let mut v = segs.score(model, &pose, &all, counts);
                     let mut best = pose;
                     if params.icp_iterations > 0 {
-                        let polished = polish(pose);
-                        let vp = segs.score(model, &polished, &all, counts);
-                        if vp >= v {
-                            (best, v) = (polished, vp);
+                        // Pairs within 2.5 σ_t converge from afar (kept if V rises) ...
+                        let coarse = polish(pose, 2.5 * st, params.icp_iterations);
+                        let vc = segs.score(model, &coarse, &all, counts);
+                        if vc >= v {
+                            (best, v) = (coarse, vc);
+                        }
+                        // ... but let clutter and the occluder pull the pose by millimetres:
+                        // pairs within 1.5 then 1 σ_t remove that bias (median ADD on the
+                        // benchmark 2.3 → 1.5 mm), kept unless V drops by more than 2 %.
+                        let fine = polish(
+                            polish(best, 1.5 * st, params.icp_iterations / 2),
+                            st,
+                            2 * params.icp_iterations,
+                        );
+                        let vf = segs.score(model, &fine, &all, counts);
+                        if vf >= 0.98 * v {
+                            (best, v) = (fine, vf);
                         }
                     }
                     let r = ChainResult {
@@ -866,42 +881,6 @@ pub fn estimate_pose(
             );
             vb.total_cmp(&va).then(a.0.cmp(&b.0))
         });
-        // Fine polish of the winner: pairs within 2.5 σ_t converge from afar but let clutter
-        // and the occluder pull the pose by a few millimetres; 1.5 then 1 σ_t pairs remove that
-        // bias (median ADD 2.3 → ≈ 0.6 mm on the benchmark's moderate scenes).
-        if params.icp_iterations > 0 {
-            let best = verified[0].1;
-            let mut fine = crate::icp::point_to_plane(
-                &icp_points,
-                scene.positions(),
-                scene.orientations(),
-                &ctx.scene_tree,
-                best.pose,
-                1.5 * scene.kernel().sigma_t,
-                params.icp_iterations / 2,
-            );
-            fine = crate::icp::point_to_plane(
-                &icp_points,
-                scene.positions(),
-                scene.orientations(),
-                &ctx.scene_tree,
-                fine,
-                scene.kernel().sigma_t,
-                2 * params.icp_iterations,
-            );
-            let v = segs.score(model, &fine, &all, &mut VerifyScratch::default());
-            // Kept unless V drops by more than 2 % or below the runner-up (the order stays).
-            let runner_up = verified
-                .get(1)
-                .and_then(|r| r.1.verification)
-                .unwrap_or(0.0);
-            if v >= runner_up && v >= 0.98 * best.verification.unwrap_or(0.0) {
-                verified[0].1 = ChainResult {
-                    verification: Some(v),
-                    ..rescore(fine)
-                };
-            }
-        }
         return Ok(PoseEstimate {
             chains: verified.into_iter().map(|(_, r)| r).collect(),
         });
@@ -910,7 +889,11 @@ pub fn estimate_pose(
     // saturated score hardly sees sub-bandwidth gains; geometry does).
     if params.icp_iterations > 0 {
         let best = chains[0].1;
-        let r = rescore(polish(best.pose));
+        let r = rescore(polish(
+            best.pose,
+            2.5 * scene.kernel().sigma_t,
+            params.icp_iterations,
+        ));
         if r.score >= 0.98 * best.score {
             chains[0].1 = r;
         }
