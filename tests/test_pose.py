@@ -172,27 +172,28 @@ def _mug():
     return trimesh.util.concatenate([body, handle])
 
 
-def _isolated(mesh, seed):
-    """A view of ``mesh`` alone with the support plane removed (labels −1), as a tabletop
-    segmentation would deliver it: with the table kept, a box model sunk into the table plane
-    explains as much of the scene as a partly visible object does, and nothing in the score
-    (no free-space term) tells them apart."""
+def _tabletop(mesh, seed, keep_table):
+    """A view of ``mesh`` alone on the table, with the support plane (labels −1) kept or removed
+    as a tabletop segmentation would deliver it."""
     sc = scenes.make_cluttered_scene(mesh, seed=seed, occlusion_range=(0.35, 0.7), n_clutter=(0, 0))
-    return sc, sc.points[sc.labels != -1]
+    return sc, (sc.points if keep_table else sc.points[sc.labels != -1])
 
 
-def test_recognize_picks_the_right_model_and_none_when_absent(bunny, bunny_model):
+@pytest.mark.parametrize("keep_table", [False, True], ids=["table-removed", "table-kept"])
+def test_recognize_picks_the_right_model_and_none_when_absent(bunny, bunny_model, keep_table):
     voxel = visual.default_voxel(visual.cloud_diameter(bunny.vertices))
     # All models and scenes on the bunny's voxel grid, as recognize() assumes.
     models = {"bunny": bunny_model,
               "carton": visual.mesh_surface_model(_box_like_milk(), voxel=voxel),
               "mug": visual.mesh_surface_model(_mug(), voxel=voxel)}
-    sc, points = _isolated(bunny, 101)
+    sc, points = _tabletop(bunny, 101, keep_table)
     rec = recognize(models, visual.scene_model(points, voxel=voxel, viewpoint=sc.camera_pose[:3]), seed=5)
     assert rec.best == "bunny", [(n, round(s, 3)) for n, s, _ in rec.ranking]
-    assert len(rec.ranking) == 3 and rec.ranking[0][1] > 1.5 * rec.ranking[1][1]
+    # With the table kept a box face lying along the table's edge keeps a little more support.
+    margin = 1.3 if keep_table else 1.5
+    assert len(rec.ranking) == 3 and rec.ranking[0][1] > margin * rec.ranking[1][1]
     # The mug alone: the bunny model finds no good match.
-    sc, points = _isolated(_mug(), 104)
+    sc, points = _tabletop(_mug(), 104, keep_table)
     rec = recognize({"bunny": bunny_model}, visual.scene_model(points, voxel=voxel, viewpoint=sc.camera_pose[:3]),
                     seed=6)
     assert rec.best is None, [(n, round(s, 3)) for n, s, _ in rec.ranking]

@@ -152,11 +152,13 @@ def recognize(models: dict[str, R3S2Density], scene: R3S2Density, *, threshold: 
     """Rank ``models`` by their normalised pose likelihood in ``scene``; ``best`` is ``None`` when
     no model reaches ``threshold``.
 
-    The normalised likelihood of a model is its robust score at its estimated pose: the fraction
-    of its particles the scene supports (1 for a complete view, the visible fraction under
-    occlusion, near 0 when absent), which compares models of any size and density on one scale.
-    Remove a dominant support plane from the scene first (:func:`graspdens.visual.segment_plane`):
-    a flat face of a box or cylinder model resting on it would count as support.
+    The normalised likelihood of a model is its segment-coverage score :func:`pose_verification`
+    at its estimated pose: the fraction of its particles the scene supports, each smooth scene
+    surface counted in the proportion the model covers it (1 for a complete view, the visible
+    fraction under occlusion, near 0 when absent), which compares models of any size and density
+    on one scale. A flat face of a box model laid on part of the table plane is discounted by the
+    small part of the table it covers, so the support plane may stay in the scene (measured on
+    the tests' tabletop views: the right model ranks first with the table kept or removed).
     """
     if not isinstance(models, dict) or not models:
         raise ValueError("recognize needs a non-empty dict {name: model}")
@@ -166,7 +168,7 @@ def recognize(models: dict[str, R3S2Density], scene: R3S2Density, *, threshold: 
     ranking = []
     for i, (name, model) in enumerate(models.items()):
         est = estimate_pose(model, scene, seed=(s + i) % 2**64, **kw)
-        explained = float(pose_scores(model, scene, est.pose[None], saturation=0.5)[0])
+        explained = float(pose_verification(model, scene, est.pose[None])[0])
         ranking.append((name, explained, est))
     ranking.sort(key=lambda r: -r[1])
     best = ranking[0][0] if ranking[0][1] >= threshold else None
