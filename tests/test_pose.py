@@ -279,6 +279,15 @@ def test_bad_input(bunny_model):
         recognize({}, scene)
     with pytest.raises(TypeError, match="seed"):
         estimate_pose(bunny_model, scene, seed=1.5)
+    verify = gd.pose.pose_verification
+    with pytest.raises(TypeError, match="scene must be an R3S2Density"):
+        verify(bunny_model, np.zeros((10, 6)), np.array([[0, 0, 0, 1.0, 0, 0, 0]]))
+    with pytest.raises(ValueError, match="poses"):
+        verify(bunny_model, scene, np.zeros((2, 6)))
+    with pytest.raises(ValueError, match="unit"):
+        verify(bunny_model, scene, np.array([[0, 0, 0, 2.0, 0, 0, 0]]))
+    with pytest.raises(ValueError, match="finite|NaN"):
+        verify(bunny_model, scene, np.array([[np.nan, 0, 0, 1.0, 0, 0, 0]]))
 
 
 # ----------------------------------------------------------------------------- command line
