@@ -9,14 +9,14 @@ from __future__ import annotations
 
 import struct
 import warnings
-from pathlib import Path
 
 import numpy as np
 import pytest
 from graspdens import io as gio
 from graspdens._lzf import lzf_decompress
 
-DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
+from _data import SHARED_DATA as DATA
+
 needs_data = pytest.mark.skipif(not DATA.exists(), reason=f"shared data folder {DATA} is absent")
 
 

@@ -6,7 +6,6 @@ shared data folder is present, else a procedural non-convex object (a mug-like u
 
 from __future__ import annotations
 
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,7 +14,8 @@ from graspdens import scenes
 from graspdens.conventions import matrix_from_pose
 from scipy.spatial import cKDTree
 
-DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
+from _data import SHARED_DATA as DATA
+
 QVGA = scenes.CameraIntrinsics(320, 240, 262.5, 262.5, 159.5, 119.5)
 NOISE = 0.001
 

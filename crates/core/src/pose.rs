@@ -339,6 +339,8 @@ const POOL_SCREEN_POINTS: usize = 120;
 const VERIFY_SCREEN_POINTS: usize = 300;
 /// Model particles of the second, finer verification ranking of the pool.
 const VERIFY_FINE_POINTS: usize = 600;
+/// Fewest scene particles in object-sized segments for anchors to be restricted to them.
+const MIN_ELIGIBLE_ANCHORS: usize = 200;
 /// Best pool hypotheses verified (after ICP) beside the chains' results.
 const VERIFIED_HYPOTHESES: usize = 8;
 
@@ -510,9 +512,24 @@ impl<'a> Context<'a> {
         if self.ppf.is_none() || p.anchors == 0 || p.pool_size == 0 {
             return;
         }
-        let n = self.scene.len();
-        let stride = (n / p.anchors).max(1);
-        let anchors: Vec<usize> = (0..n).step_by(stride).collect();
+        // Reference points on the object make the right votes. With verification, a segment
+        // larger than the model cannot be (all) the object — the table, a wall — so anchors are
+        // spread over the particles of object-sized segments when there are enough of them.
+        let eligible: Vec<usize> = match &self.segments {
+            Some(segs) => {
+                let limit = self.model.len() as u32;
+                let sizes = segs.particle_segment_sizes();
+                let small: Vec<usize> = (0..sizes.len()).filter(|&i| sizes[i] <= limit).collect();
+                if small.len() >= MIN_ELIGIBLE_ANCHORS.min(sizes.len()) {
+                    small
+                } else {
+                    (0..self.scene.len()).collect()
+                }
+            }
+            None => (0..self.scene.len()).collect(),
+        };
+        let stride = (eligible.len() / p.anchors).max(1);
+        let anchors: Vec<usize> = eligible.iter().step_by(stride).copied().collect();
         let m = self.model.len() as u32;
         let (n_screen, n_fine) = if self.segments.is_some() {
             (VERIFY_SCREEN_POINTS, VERIFY_FINE_POINTS)

@@ -186,6 +186,15 @@ impl SceneSegments {
         out
     }
 
+    /// Size of each scene particle's segment, in the scene's own particle order.
+    pub fn particle_segment_sizes(&self) -> Vec<u32> {
+        let mut out = vec![0; self.segment.len()];
+        for (k, &i) in self.tree.order().iter().enumerate() {
+            out[i as usize] = self.sizes[self.segment[k] as usize];
+        }
+        out
+    }
+
     /// The segment explaining a scene-frame particle `(p, n)` of colour `c`, if any: its nearest
     /// scene particle within `r_e`, when their normals agree within `θ_e` (and their colours
     /// within `1.5 σ_c`, when both have one).
