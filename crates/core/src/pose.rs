@@ -119,10 +119,11 @@ impl PoseSearch {
         }
     }
 
-    /// The project's defaults: a pool of point-pair-vote hypotheses from 600 scene points ranked
-    /// by segment coverage, robust (saturated) scores, a 48-particle delayed-acceptance screen,
-    /// 150 particles per score, 600 steps per chain, a greedy refinement of the two best chains,
-    /// and the verification of the chains' bests and the best hypotheses after an ICP polish.
+    /// The project's defaults: a pool of point-pair-vote hypotheses from 600 scene points (of
+    /// object-sized segments) ranked by segment coverage, robust (saturated) scores, a
+    /// 48-particle delayed-acceptance screen, 150 particles per score, 600 steps per chain, a
+    /// greedy refinement of the two best chains, and the verification of the chains' bests and
+    /// the best hypotheses after an ICP polish.
     pub fn fast(model_len: usize, diameter: f64, scene_bandwidth: f64, seed: u64) -> PoseSearch {
         PoseSearch {
             chains: 8,
