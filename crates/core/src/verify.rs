@@ -14,9 +14,9 @@
 //!
 //! `u_s / |s|` is the fraction of `s` the model covers (exactly, with every model particle, when
 //! the model is at least as dense as the scene; a subset of model particles on the scene's voxel
-//! grid lands on distinct scene particles, hence the division by `f`). A
-//! model that explains whole segments (its own visible surface, cut by occluders into pieces)
-//! scores the fraction of its particles it supports, like the robust pose score; a model laid
+//! grid lands on distinct scene particles, hence the division by `f`). A model that explains
+//! whole segments (its own visible surface, cut by occluders into pieces) scores the fraction
+//! of its particles it supports, like the robust pose score; a model laid
 //! on part of a large clutter surface — what overlap scores prefer under heavy occlusion — is
 //! discounted by the small fraction of that surface it covers. This is the *clutter* term of
 //! hypothesis verification (Aldoma et al., ECCV 2012: penalise unexplained scene points on the
