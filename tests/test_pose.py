@@ -306,6 +306,7 @@ def test_pose_command_writes_json_and_png(shared_data, tmp_path):
     m = np.array(doc["matrix"])
     assert np.allclose(m, matrix_from_pose(doc["pose"])) and np.allclose(m[:3, :3] @ m[:3, :3].T, np.eye(3))
     assert doc["settings"]["voxel"] > 0 and doc["settings"]["model_units"] == "mm"
+    assert doc["settings"]["colour"] is False  # the scene has colours, the spray model none
     # Verified candidates (2 chains + 8 hypotheses), best first by verification.
     assert len(doc["chain_verification"]) == 10 and doc["verification"] == max(doc["chain_verification"])
     assert not list(tmp_path.glob(".*"))  # no temporary file left behind

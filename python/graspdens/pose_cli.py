@@ -40,6 +40,8 @@ def add_parser(subparsers) -> None:
                    help="sensor position in the scene frame, metres (orients scene normals)")
     p.add_argument("--remove-plane", action="store_true",
                    help="drop the scene's dominant plane (a table) before matching")
+    p.add_argument("--no-colour", action="store_true",
+                   help="ignore the files' colours (by default they count when model and scene both have them)")
     p.set_defaults(func=run)
 
 
@@ -80,17 +82,19 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--voxel must be > 0 metres, got {args.voxel}")
     t0 = time.perf_counter()
     obj, kind = _load_model(args.model, args.model_units or args.units)
+    colour = False if args.no_colour else None  # None: the inputs' colours where they have them
     scene_cloud = io.read_point_cloud(args.scene, units=args.scene_units or args.units)
     if kind == "mesh":
         diameter = visual.cloud_diameter(obj.vertices)
         voxel = args.voxel or visual.default_voxel(diameter)
-        model = visual.mesh_surface_model(obj, voxel=voxel, seed=args.seed)
+        model = visual.mesh_surface_model(obj, voxel=voxel, seed=args.seed, appearance=colour)
     else:
         diameter = visual.cloud_diameter(obj.points)
         voxel = args.voxel or visual.default_voxel(diameter)
-        model = visual.surface_model(obj, voxel=voxel)
-    scene = visual.scene_model(scene_cloud.points, voxel=voxel, viewpoint=args.viewpoint,
-                               remove_plane=args.remove_plane)
+        model = visual.surface_model(obj, voxel=voxel, appearance=colour)
+    scene = visual.scene_model(scene_cloud, voxel=voxel, viewpoint=args.viewpoint,
+                               remove_plane=args.remove_plane, appearance=colour)
+    colour_used = model.appearance is not None and scene.appearance is not None
     t_models = time.perf_counter() - t0
     # With a sensor position the search can also use free-space evidence (where the core has it).
     from . import pose as pose_api
@@ -120,6 +124,7 @@ def run(args: argparse.Namespace) -> int:
                          "model_units": args.model_units or args.units or "m",
                          "scene_units": scene_cloud.source_units,
                          "viewpoint": args.viewpoint, "remove_plane": args.remove_plane,
+                         "colour": colour_used,
                          **est.settings},
         })
         print(f"wrote {args.out}")
