@@ -267,14 +267,14 @@ def _voxel_colours(points, voxel: float, colours) -> NDArray[np.float64]:
 
 
 def _density(points, directions, voxel, position_bandwidth, orientation_bandwidth, colours=None,
-             appearance_bandwidth=None, weights=None) -> R3S2Density:
+             appearance_bandwidth=None, weights=None, source: str = "the model") -> R3S2Density:
     st = voxel * BANDWIDTH_VOXELS if position_bandwidth is None else _positive(position_bandwidth, "position_bandwidth")
     sr = _positive(orientation_bandwidth, "orientation_bandwidth")
     if sr > math.pi:
         raise ValueError(f"orientation_bandwidth is an angle in radians <= pi, got {sr}")
     if colours is None:
         if appearance_bandwidth is not None:
-            raise ValueError("appearance_bandwidth was given but the model has no colours")
+            raise ValueError(f"appearance_bandwidth was given but {source} has no colours")
         return R3S2Density(np.hstack([points, directions]), weights, position_bandwidth=st, orientation_bandwidth=sr)
     sc = DEFAULT_APPEARANCE_BANDWIDTH if appearance_bandwidth is None else _positive(appearance_bandwidth,
                                                                                        "appearance_bandwidth")
@@ -587,14 +587,6 @@ def segment_model(segments: ArrayLike, *, spacing: float | None = None, position
     tangent = (b - a)[owner] / length[owner, None]
     # Particles stand for equal lengths of edge: a short segment's single particle weighs less.
     weights = (length / count)[owner]
-    st = spacing * BANDWIDTH_VOXELS if position_bandwidth is None else _positive(position_bandwidth,
-                                                                                  "position_bandwidth")
-    sr = _positive(orientation_bandwidth, "orientation_bandwidth")
-    if colours is None:
-        if appearance_bandwidth is not None:
-            raise ValueError("appearance_bandwidth was given but the segments have no colours")
-        return R3S2Density(np.hstack([pts, tangent]), weights, position_bandwidth=st, orientation_bandwidth=sr)
-    sc = DEFAULT_APPEARANCE_BANDWIDTH if appearance_bandwidth is None else _positive(appearance_bandwidth,
-                                                                                       "appearance_bandwidth")
-    return R3S2Density(np.hstack([pts, tangent]), weights, position_bandwidth=st, orientation_bandwidth=sr,
-                       appearance=colours[keep][owner], appearance_bandwidth=sc)
+    return _density(pts, tangent, spacing, position_bandwidth, orientation_bandwidth,
+                    None if colours is None else colours[keep][owner], appearance_bandwidth, weights,
+                    source="the set of segments")

@@ -399,10 +399,12 @@ impl<'a> Context<'a> {
                 PpfParams::for_diameter(diameter),
             )
         });
+        let scene_tree = KdTree::build(scene.positions());
         let segments = if params.verify {
             let k = scene.kernel();
-            Some(SceneSegments::build(
+            Some(SceneSegments::with_tree(
                 scene,
+                scene_tree.clone(),
                 VerifyParams::for_bandwidths(k.sigma_t, k.sigma_r),
             )?)
         } else {
@@ -414,7 +416,7 @@ impl<'a> Context<'a> {
             params,
             scoring,
             centroid,
-            scene_tree: KdTree::build(scene.positions()),
+            scene_tree,
             ppf,
             pool: Vec::new(),
             segments,

@@ -103,8 +103,23 @@ fn root(parent: &mut [u32], mut i: u32) -> u32 {
 impl SceneSegments {
     /// Segment `scene` (region growing over the kd-tree, deterministic).
     pub fn build(scene: &R3S2Density, params: VerifyParams) -> crate::Result<SceneSegments> {
+        SceneSegments::with_tree(scene, KdTree::build(scene.positions()), params)
+    }
+
+    /// The same with a kd-tree already built on the scene's positions (a search has one).
+    pub fn with_tree(
+        scene: &R3S2Density,
+        tree: KdTree,
+        params: VerifyParams,
+    ) -> crate::Result<SceneSegments> {
         params.validate()?;
-        let tree = KdTree::build(scene.positions());
+        if tree.order().len() != scene.len() {
+            return Err(crate::invalid!(
+                "the kd-tree holds {} points, the scene {} particles",
+                tree.order().len(),
+                scene.len()
+            ));
+        }
         let order = tree.order();
         let positions: Vec<Vec3> = order
             .iter()
