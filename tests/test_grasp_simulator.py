@@ -215,6 +215,39 @@ def test_bad_arguments(mug):
         GraspSimulator(mug.object, touch=0.05, lookahead=0.02)
 
 
+# Settings that made trials unbounded or leaked foreign errors (issue 11): each refused with
+# the documented range in the message, before any MuJoCo model is built.
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(approach=1e6), r"approach must be within \[0, 0.1\] m"),
+    (dict(approach=-1e-3), "approach must be within"),
+    (dict(lookahead=1e300), r"touch < lookahead <= 0.05"),
+    (dict(touch=1e-300), r"1e-06 <= touch"),
+    (dict(friction=1e200), r"friction must be within \[0, 10\]"),
+    (dict(palm_friction=11.0), r"palm_friction must be within \[0, 10\]"),
+    (dict(edges=1000), r"edges must be an int within \[3, 64\]"),
+    (dict(max_queries=10**9), r"max_queries must be an int within \[1, 100000\]"),
+    (dict(friction=float("nan")), "finite"),
+])
+def test_settings_out_of_range_are_refused(mug, kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        GraspSimulator(mug.object, **kwargs)
+
+
+def test_largest_settings_still_run(mug):
+    # The documented maxima are usable: a 0.1 m approach from 8 cm away ends at contact.
+    sim = GraspSimulator(mug.object, approach=0.1, friction=10.0, palm_friction=10.0)
+    r = sim.trial(pose([0, -0.12, 0.05], SIDE))
+    assert r.reason != "initial collision"
+    assert 0.0 < r.approach < 0.1
+
+
+def test_directory_is_not_a_mesh(tmp_path):
+    from pathlib import Path
+    for obj in (Path(tmp_path), str(tmp_path)):
+        with pytest.raises(ValueError, match="is a directory, expected a mesh file"):
+            GraspSimulator(obj)
+
+
 # ----------------------------------------------------------------------- pictures, CLI
 
 PNG = b"\x89PNG\r\n\x1a\n"

@@ -18,26 +18,59 @@ its separation ``d``; a link whose points move at most ``v`` metres per radian (
 approach) can advance by ``(d − touch/2)/v`` without ever penetrating. Far from the object a
 finger sweeps ``lookahead/v`` per query; near it the steps shrink geometrically until the gap
 is below ``touch`` (0.5 mm), which is the contact tolerance (GraspIt's contact threshold).
+
+With a ``table`` (:mod:`graspdens.grasp.table`: the half-space ``z ≤ 0`` of a frame given in the
+object frame) the hand also collides with it: a hand penetrating it at the start pose fails with
+``"initial collision"``, and the approach and the closing stop links at the table exactly as at
+the object (the table's gaps enter the same conservative steps). Table contacts stop motion but
+never enter ε: only hand–object contacts are wrenches on the object.
+
+Bounds on the settings (so that every trial is a bounded amount of work, issue 11): the
+approach at most :data:`MAX_APPROACH` (each approach step advances at least ``touch/2``, and
+the approach, like the closing, is also capped at ``max_queries`` queries); ``touch`` at least
+:data:`MIN_TOUCH`; ``lookahead`` at most :data:`MAX_LOOKAHEAD` (MuJoCo's collision buffers grow
+with the margin); friction coefficients at most :data:`MAX_FRICTION`; ``edges`` at most
+:data:`MAX_EDGES`; ``max_queries`` at most :data:`MAX_QUERIES`.
 """
 
 from __future__ import annotations
 
 import math
+import os
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import mujoco
 import numpy as np
 
 from .hand import BARRETT, FINGERS, LINKS, BarrettGeometry, hand_body_xml
-from .objects import GraspObject, load_object
+from .objects import BUILTIN_OBJECTS, GraspObject, load_object
 from .quality import ferrari_canny
+from .table import TABLE_GEOM, table_geom_xml, validate_table
 
-__all__ = ["GraspSimulator", "TrialResult", "Contacts", "REASONS", "validate_poses"]
+__all__ = ["GraspSimulator", "TrialResult", "Contacts", "REASONS", "validate_poses",
+           "MAX_APPROACH", "MAX_LOOKAHEAD", "MIN_TOUCH", "MAX_FRICTION", "MAX_EDGES", "MAX_QUERIES"]
 
 REASONS = ("initial collision", "no contact", "not force-closure", "success")
 #: Order of ``TrialResult.joints``.
 JOINT_NAMES = ("spread", "f1_prox", "f1_dist", "f2_prox", "f2_dist", "f3_prox", "f3_dist")
+
+#: Largest ``approach`` (m): 20 times the protocol's 5 mm, far beyond any use of the protocol.
+MAX_APPROACH = 0.1
+#: Largest ``lookahead`` (m): a margin larger than the hand makes every pair a "near" pair.
+MAX_LOOKAHEAD = 0.05
+#: Smallest ``touch`` (m): 1 µm; below it the geometric step shrinking needs unbounded queries.
+MIN_TOUCH = 1e-6
+#: Largest friction coefficient: real materials stay below ~2; far larger values only break
+#: the friction-cone arithmetic of Ferrari–Canny.
+MAX_FRICTION = 10.0
+#: Most friction-cone edges per contact (the hull's cost grows with the edge count).
+MAX_EDGES = 64
+#: Largest ``max_queries`` (per approach and per closing).
+MAX_QUERIES = 100_000
+#: Geom label of the table in ``GraspSimulator._link_of_geom`` (the object's parts are −1).
+_TABLE_LABEL = -2
 
 
 @dataclass(frozen=True)
@@ -124,11 +157,12 @@ def _quat_to_mat(q: np.ndarray) -> np.ndarray:
 
 
 def model_xml(obj: GraspObject, geometry: BarrettGeometry = BARRETT, *, lookahead: float = 0.008,
-              visual: bool = False) -> str:
-    """MJCF of the object (fixed, its frame = world) and the floating hand.
+              visual: bool = False, table: np.ndarray | None = None) -> str:
+    """MJCF of the object (fixed, its frame = world), the optional table and the floating hand.
 
-    Object convex parts collide (``conaffinity`` 1) with hand geoms only. With ``visual`` the
-    visual mesh is added as a non-colliding geom (for rendering).
+    Object convex parts and the table collide (``conaffinity`` 1) with hand geoms only. With
+    ``visual`` the visual mesh is added as a non-colliding geom (for rendering). ``table``: a
+    validated table pose (table frame → object frame), see :mod:`graspdens.grasp.table`.
     """
     assets, geoms = [], []
     for k, (v, _f) in enumerate(obj.parts):
@@ -145,6 +179,8 @@ def model_xml(obj: GraspObject, geometry: BarrettGeometry = BARRETT, *, lookahea
                      'group="1" rgba="0.85 0.82 0.75 1"/>')
         assets.append('    <texture name="sky" type="skybox" builtin="gradient" rgb1="1 1 1" '
                       'rgb2="0.75 0.8 0.88" width="64" height="64"/>')
+    if table is not None:
+        geoms.append(table_geom_xml(table))
     return "\n".join([
         '<mujoco model="grasp_trial">',
         '  <compiler angle="radian" autolimits="true"/>',
@@ -195,15 +231,24 @@ class GraspSimulator:
     touch : contact tolerance (m): pairs closer than this are contacts; motion stops there.
     lookahead : contact margin (m) used to step safely; larger = fewer, costlier queries.
     edges : friction-cone edges per contact.
-    max_queries : safety cap on collision queries per closing (a finger grazing the object
-        at just above ``touch`` would otherwise crawl); reaching it stops all fingers.
+    max_queries : safety cap on collision queries per approach and per closing (a finger
+        grazing the object at just above ``touch`` would otherwise crawl); reaching it stops
+        all fingers.
+    table : ``None`` (no table) or the pose ``(7,)`` of the table frame in the object frame;
+        the table is that frame's half-space ``z ≤ 0`` (see :mod:`graspdens.grasp.table`).
+
+    Ranges: ``0 ≤ approach ≤ MAX_APPROACH``, ``MIN_TOUCH ≤ touch < lookahead ≤ MAX_LOOKAHEAD``,
+    ``0 ≤ friction, palm_friction ≤ MAX_FRICTION``, ``3 ≤ edges ≤ MAX_EDGES``,
+    ``1 ≤ max_queries ≤ MAX_QUERIES`` (module constants; module doc for why).
     """
 
     def __init__(self, obj, *, spread: float = 0.0, friction: float = 0.3,
                  palm_friction: float = 0.2, threshold: float = 0.05, approach: float = 0.005,
                  touch: float = 5e-4, lookahead: float = 0.008, edges: int = 8,
-                 max_queries: int = 400, geometry: BarrettGeometry = BARRETT):
+                 max_queries: int = 400, geometry: BarrettGeometry = BARRETT, table=None):
+        _refuse_directory(obj)
         self.object = load_object(obj)
+        table = validate_table(table)
         g = geometry
         for name, val in (("spread", spread), ("friction", friction),
                           ("palm_friction", palm_friction), ("threshold", threshold),
@@ -212,22 +257,26 @@ class GraspSimulator:
                 raise ValueError(f"{name} must be a finite number, got {val!r}")
         if not g.spread_range[0] <= spread <= g.spread_range[1]:
             raise ValueError(f"spread must be within [0, π] rad, got {spread}")
-        if friction < 0 or palm_friction < 0:
-            raise ValueError("friction coefficients must be >= 0")
-        if approach < 0:
-            raise ValueError(f"approach must be >= 0 m, got {approach}")
-        if isinstance(edges, bool) or not isinstance(edges, (int, np.integer)) or edges < 3:
-            raise ValueError(f"edges must be an int >= 3, got {edges!r}")
+        for name, val in (("friction", friction), ("palm_friction", palm_friction)):
+            if not 0 <= val <= MAX_FRICTION:
+                raise ValueError(f"{name} must be within [0, {MAX_FRICTION:g}], got {val}")
+        if not 0 <= approach <= MAX_APPROACH:
+            raise ValueError(f"approach must be within [0, {MAX_APPROACH:g}] m, got {approach}")
+        if isinstance(edges, bool) or not isinstance(edges, (int, np.integer)) \
+                or not 3 <= edges <= MAX_EDGES:
+            raise ValueError(f"edges must be an int within [3, {MAX_EDGES}], got {edges!r}")
         if isinstance(max_queries, bool) or not isinstance(max_queries, (int, np.integer)) \
-                or max_queries < 1:
-            raise ValueError(f"max_queries must be a positive int, got {max_queries!r}")
-        if not 0 < touch < lookahead:
-            raise ValueError(f"need 0 < touch < lookahead, got touch={touch}, lookahead={lookahead}")
+                or not 1 <= max_queries <= MAX_QUERIES:
+            raise ValueError(f"max_queries must be an int within [1, {MAX_QUERIES}], "
+                             f"got {max_queries!r}")
+        if not MIN_TOUCH <= touch < lookahead <= MAX_LOOKAHEAD:
+            raise ValueError(f"need {MIN_TOUCH:g} <= touch < lookahead <= {MAX_LOOKAHEAD:g} m, "
+                             f"got touch={touch}, lookahead={lookahead}")
         self._config = dict(spread=float(spread), friction=float(friction),
                             palm_friction=float(palm_friction), threshold=float(threshold),
                             approach=float(approach), touch=float(touch),
                             lookahead=float(lookahead), edges=int(edges),
-                            max_queries=int(max_queries), geometry=geometry)
+                            max_queries=int(max_queries), geometry=geometry, table=table)
         self.spread = float(spread)
         self.friction = float(friction)
         self.palm_friction = float(palm_friction)
@@ -238,9 +287,11 @@ class GraspSimulator:
         self.edges = int(edges)
         self.max_queries = int(max_queries)
         self.geometry = g
+        self.table = table
         self.stats = TrialStats()
 
-        self.model = mujoco.MjModel.from_xml_string(model_xml(self.object, g, lookahead=lookahead))
+        self.model = mujoco.MjModel.from_xml_string(model_xml(self.object, g, lookahead=lookahead,
+                                                              table=table))
         self.data = mujoco.MjData(self.model)
         m = self.model
         jadr = lambda n: int(m.joint(n).qposadr[0])  # noqa: E731
@@ -251,6 +302,8 @@ class GraspSimulator:
         self._link_of_geom = np.full(m.ngeom, -1, dtype=np.int64)
         for i, name in enumerate(LINKS):
             self._link_of_geom[m.geom(name).id] = i
+        if table is not None:
+            self._link_of_geom[m.geom(TABLE_GEOM).id] = _TABLE_LABEL
         # Speed bounds (m per rad of the driving joint) of each link's points, see module doc.
         rp, rd = g.proximal_reach(), g.distal_reach()
         self._v_prox = rp                                    # proximal link, per rad of θ
@@ -275,16 +328,17 @@ class GraspSimulator:
         return gaps
 
     def _contacts(self) -> Contacts:
-        """Contacts (pairs within ``touch``) at the last query, object frame = world."""
+        """Hand–object contacts (pairs within ``touch``) at the last query, object frame =
+        world. Hand–table pairs are left out: the table is not part of the grasped object."""
         d = self.data
         n = d.ncon
         if n == 0:
             return _EMPTY
         con = d.contact
         dist = np.array(con.dist[:n])
-        keep = dist <= self.touch
-        geoms = con.geom[:n][keep]
-        lg = self._link_of_geom[geoms]
+        lg_all = self._link_of_geom[con.geom[:n]]
+        keep = (dist <= self.touch) & (lg_all.min(axis=1) == -1)
+        lg = lg_all[keep]
         # MuJoCo's normal points from geom1 to geom2; we want hand -> object (into the object).
         sign = np.where(lg[:, 0] >= 0, 1.0, -1.0)
         normals = con.frame[:n, :3][keep] * sign[:, None]
@@ -314,6 +368,13 @@ class GraspSimulator:
         return run_trials(self, validate_poses(poses), workers=workers, executor=executor,
                           progress=progress, chunksize=chunksize)
 
+    def initial_collision(self, poses) -> np.ndarray:
+        """Which start poses ``(n, 7)`` (or one ``(7,)``) make the open hand penetrate the object
+        or the table: ``(n,)`` bool. Step 1 of the protocol alone (one collision query per pose,
+        tens of microseconds), for feasibility filters that must screen many candidates."""
+        p = validate_poses(poses)
+        return np.array([bool(np.min(self._place(x)) < 0.0) for x in p], dtype=bool)
+
     def _place(self, pose: np.ndarray) -> np.ndarray:
         """Put the fully open hand at ``pose``; return the link–object gaps (m)."""
         d = self.data
@@ -338,7 +399,11 @@ class GraspSimulator:
         # --- approach: every hand point moves 1 m per m along +z.
         s = 0.0
         half = 0.5 * self.touch
-        while s < self.approach:
+        # Each step advances at least touch/2 (gap > touch), so at most 2·approach/touch steps;
+        # the query cap bounds it independently of the settings.
+        for _ in range(self.max_queries):
+            if s >= self.approach:
+                break
             gap = float(np.min(gaps))
             if gap <= self.touch:
                 break
@@ -423,6 +488,16 @@ class GraspSimulator:
 
 def _rebuild(obj, config):
     return GraspSimulator(obj, **config)
+
+
+def _refuse_directory(obj) -> None:
+    """A directory given as the object gets a clear error (not "mesh file not found")."""
+    if isinstance(obj, str) and obj in BUILTIN_OBJECTS:
+        return
+    if isinstance(obj, (str, os.PathLike)) and Path(obj).is_dir():
+        raise ValueError(f"{os.fspath(obj)!r} is a directory, expected a mesh file "
+                         f"(.obj .stl .ply .off .glb .gltf) or a built-in name "
+                         f"({', '.join(BUILTIN_OBJECTS)})")
 
 
 _EMPTY = Contacts(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, dtype=np.int64), np.zeros(0))
