@@ -1,4 +1,4 @@
-"""LZF decompression (the codec of PCL's ``DATA binary_compressed``), in numpy.
+"""LZF decompression (the codec of PCL's ``DATA binary_compressed``), pure Python.
 
 LZF stream format (liblzf, M. Lehmann), a sequence of tokens, each starting with a control
 byte ``c``:
@@ -9,43 +9,38 @@ byte ``c``:
   ``offset = ((c & 31) << 8) + lo + 1`` bytes back in the *output*. Source and destination
   may overlap (offset < length), which encodes runs: offset 1 repeats the last byte.
 
-LZF is sequential by construction, so the decoder works in three passes:
+Memory. The output is one preallocated ``bytearray`` of the expected size, written in place
+token by token (slice copies run at memcpy speed; an overlapping reference repeats its
+period). Nothing else grows with the output, so decoding takes the output's size plus O(1).
+The size is checked before allocating: no token yields more than 264 bytes from 3 input
+bytes, so a stream of ``n`` bytes decodes to at most :data:`MAX_EXPANSION` ``* n`` bytes,
+and a header claiming more is refused at once instead of allocating what it claims.
 
-1. the length of the token that *would* start at every input byte is computed at once
-   (vectorised), after which only the chain of actual token starts is walked in Python
-   (one list lookup per token, ~0.1 µs each);
-2. every output byte gets a pointer: itself for literal bytes, ``position - offset`` for
-   back-referenced bytes (vectorised per token kind);
-3. pointers are resolved by pointer jumping (``p <- p[p]``) restricted to the still
-   unresolved bytes, so long overlapping runs cost O(log run length) passes, not a loop.
+Time is one Python step per token (≈ 0.3–0.5 µs), i.e. linear in the input, never in
+what the input claims.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["lzf_decompress"]
+__all__ = ["MAX_EXPANSION", "lzf_decompress", "lzf_max_output"]
 
-# PCD payloads are far below 2 GiB; 32-bit indices halve the memory traffic of every pass.
-_IDX = np.int32
-
-
-def _segment_positions(starts: np.ndarray, lengths: np.ndarray) -> np.ndarray:
-    """All integers of the half-open segments ``[starts[k], starts[k] + lengths[k])``."""
-    total = int(lengths.sum())
-    if total == 0:
-        return np.zeros(0, dtype=_IDX)
-    # Offset of every element within the concatenation, minus the concatenation offset of
-    # its segment, plus the segment's start.
-    seg_begin = np.cumsum(lengths, dtype=_IDX) - lengths
-    return np.repeat(starts - seg_begin, lengths) + np.arange(total, dtype=_IDX)
+#: Largest output/input ratio of an LZF stream: a 3-byte long back reference yields 264 bytes.
+MAX_EXPANSION = 88
 
 
-def lzf_decompress(data: bytes | bytearray | memoryview | np.ndarray, expected_size: int) -> bytes:
-    """Decompress an LZF stream to exactly ``expected_size`` bytes.
+def lzf_max_output(n_in: int) -> int:
+    """Upper bound of the decompressed size of an ``n_in``-byte LZF stream."""
+    return MAX_EXPANSION * int(n_in)
 
-    Raises ``ValueError`` when the stream is truncated, refers before the start of the
-    output, or does not decode to ``expected_size`` bytes.
+
+def lzf_decompress(data: bytes | bytearray | memoryview | np.ndarray, expected_size: int) -> bytearray:
+    """Decompress an LZF stream to exactly ``expected_size`` bytes (a new ``bytearray``).
+
+    Raises ``ValueError`` when ``expected_size`` exceeds what the stream could decode to,
+    when the stream is truncated, refers before the start of the output, or does not decode
+    to exactly ``expected_size`` bytes; ``TypeError`` when ``expected_size`` is not an int.
     """
     if not isinstance(expected_size, (int, np.integer)) or isinstance(expected_size, bool):
         raise TypeError(f"expected_size must be an int, got {type(expected_size).__name__}")
@@ -53,83 +48,68 @@ def lzf_decompress(data: bytes | bytearray | memoryview | np.ndarray, expected_s
     if expected_size < 0:
         raise ValueError(f"expected_size must be >= 0, got {expected_size}")
     if isinstance(data, np.ndarray):
-        buf = np.ascontiguousarray(data, dtype=np.uint8).ravel()
-    else:
-        buf = np.frombuffer(data, dtype=np.uint8)
-    n_in = buf.size
+        data = np.ascontiguousarray(data, dtype=np.uint8).ravel().tobytes()
+    inp = bytes(data)
+    n_in = len(inp)
     if n_in == 0:
         if expected_size == 0:
-            return b""
+            return bytearray()
         raise ValueError(f"LZF: empty input but {expected_size} bytes expected")
+    if expected_size > lzf_max_output(n_in):
+        raise ValueError(
+            f"LZF: {expected_size} bytes expected from a {n_in}-byte stream, more than LZF can "
+            f"encode ({MAX_EXPANSION} x the input at most)")
 
-    if n_in >= 2**31 - 300 or expected_size >= 2**31:
-        raise ValueError("LZF: streams of 2 GiB or more are not supported")
-
-    # Pass 1: token length at every input position, then walk the chain of real starts.
-    c = buf.astype(_IDX)
-    is_lit_at = c < 32
-    ref_len_code = c >> 5
-    tok_len = np.where(is_lit_at, c + 2, np.where(ref_len_code == 7, 3, 2))
-    nxt = (np.arange(n_in, dtype=_IDX) + tok_len).tolist()
-    starts_list = []
-    append = starts_list.append
-    i = 0
+    out = bytearray(expected_size)
+    i = o = 0
     while i < n_in:
-        append(i)
-        i = nxt[i]
-    if i != n_in:
-        raise ValueError(
-            f"LZF: stream truncated: last token at byte {starts_list[-1]} needs {i - n_in} "
-            f"byte(s) beyond the end of the {n_in}-byte input")
-    starts = np.asarray(starts_list, dtype=_IDX)
+        c = inp[i]
+        i += 1
+        if c < 32:                                   # literal run of c + 1 bytes
+            length = c + 1
+            if i + length > n_in:
+                raise ValueError(
+                    f"LZF: stream truncated: literal run at byte {i - 1} needs {length} bytes, "
+                    f"{n_in - i} left in the {n_in}-byte input")
+            if o + length > expected_size:
+                raise _overrun(o + length, expected_size)
+            out[o:o + length] = inp[i:i + length]
+            i += length
+            o += length
+            continue
+        length = c >> 5
+        if length == 7:
+            if i >= n_in:
+                raise _truncated_reference(i - 1, n_in)
+            length += inp[i]
+            i += 1
+        length += 2
+        if i >= n_in:
+            raise _truncated_reference(i - 1, n_in)
+        offset = ((c & 31) << 8) + inp[i] + 1
+        i += 1
+        ref = o - offset
+        if ref < 0:
+            raise ValueError(
+                f"LZF: back reference at output byte {o} points {offset} bytes back, before the "
+                f"start of the output")
+        if o + length > expected_size:
+            raise _overrun(o + length, expected_size)
+        if offset >= length:                         # source and destination disjoint
+            out[o:o + length] = out[ref:ref + length]
+        else:                                        # overlapping: repeats the last `offset` bytes
+            period = out[ref:o]
+            out[o:o + length] = (period * (length // offset + 1))[:length]
+        o += length
+    if o != expected_size:
+        raise ValueError(f"LZF: stream decodes to {o} bytes but {expected_size} were expected")
+    return out
 
-    ctrl = c[starts]
-    lit = ctrl < 32
-    code = ctrl >> 5
-    ext = (~lit) & (code == 7)
-    # Output length of each token.
-    out_len = np.where(lit, ctrl + 1, code + 2)
-    ext_pos = starts[ext] + 1
-    out_len[ext] += c[ext_pos]
-    n_out = int(out_len.sum(dtype=np.int64))  # 64-bit: a corrupt stream may claim anything
-    if n_out != expected_size:
-        raise ValueError(
-            f"LZF: stream decodes to {n_out} bytes but {expected_size} were expected")
-    out_start = np.cumsum(out_len, dtype=_IDX) - out_len
 
-    # Pass 2: pointer of every output byte, and the literal bytes themselves.
-    pointer = np.empty(n_out, dtype=_IDX)
-    values = np.zeros(n_out, dtype=np.uint8)
-    resolved = np.zeros(n_out, dtype=bool)
+def _overrun(reached: int, expected: int) -> ValueError:
+    return ValueError(f"LZF: stream decodes to at least {reached} bytes but {expected} were expected")
 
-    lit_out = _segment_positions(out_start[lit], out_len[lit])
-    lit_in = _segment_positions(starts[lit] + 1, out_len[lit])
-    values[lit_out] = buf[lit_in]
-    pointer[lit_out] = lit_out
-    resolved[lit_out] = True
 
-    ref = ~lit
-    lo_pos = starts[ref] + 1 + ext[ref].astype(_IDX)
-    offset = ((ctrl[ref] & 31) << 8) + c[lo_pos] + 1
-    ref_start = out_start[ref]
-    bad = offset > ref_start
-    if bad.any():
-        k = int(np.flatnonzero(bad)[0])
-        raise ValueError(
-            f"LZF: back reference at output byte {int(ref_start[k])} points {int(offset[k])} "
-            f"bytes back, before the start of the output")
-    ref_len = out_len[ref]
-    ref_out = _segment_positions(ref_start, ref_len)
-    # A token whose offset is shorter than its length repeats its first `offset` bytes; point
-    # straight into the bytes before the token so every pointer leaves its own token.
-    within = ref_out - np.repeat(ref_start, ref_len)
-    off_rep = np.repeat(offset, ref_len)
-    pointer[ref_out] = ref_out - within - off_rep + within % off_rep
-
-    # Pass 3: pointer jumping over the unresolved bytes only.
-    pending = ref_out
-    while pending.size:
-        target = pointer[pointer[pending]]
-        pointer[pending] = target
-        pending = pending[~resolved[target]]
-    return values[pointer].tobytes()
+def _truncated_reference(at: int, n_in: int) -> ValueError:
+    return ValueError(f"LZF: stream truncated: back reference at byte {at} runs past the end of "
+                      f"the {n_in}-byte input")
