@@ -445,3 +445,301 @@ def test_real_meshes():
     assert 0.15 < np.ptp(bunny.vertices, axis=0).max() < 0.2
     dino = gio.read_mesh(DATA / "scans" / "parasaurolophus_6700.ply", units="mm")
     assert len(dino.faces) == 9140 and np.ptp(dino.vertices, axis=0).max() < 0.3
+
+
+# ----------------------------------------------------------------------------- issue 11: reliability
+# One regression test per reader finding of the fuzzing pass (issue 11).
+
+_ALL_READERS = {
+    "read_ply": (gio.read_ply, "a.ply"), "read_pcd": (gio.read_pcd, "a.pcd"),
+    "read_xyz": (gio.read_xyz, "a.xyz"), "read_nuklei_txt": (gio.read_nuklei_txt, "a.txt"),
+    "read_segments": (gio.read_segments, "a.txt"), "read_point_cloud": (gio.read_point_cloud, "a.ply"),
+    "read_mesh": (gio.read_mesh, "a.ply"),
+}
+
+
+def _call_with_deadline(fn, *args, seconds=10.0):
+    """Run ``fn(*args)`` in a thread; the exception it raised, or fail if it is still running."""
+    import threading
+    box = {}
+
+    def run():
+        try:
+            fn(*args)
+        except BaseException as exc:  # noqa: BLE001 - handed to the test
+            box["exc"] = exc
+    t = threading.Thread(target=run, daemon=True)
+    t.start()
+    t.join(seconds)
+    return t, box.get("exc")
+
+
+@pytest.mark.skipif(not hasattr(__import__("os"), "mkfifo"), reason="needs POSIX FIFOs")
+@pytest.mark.parametrize("reader", list(_ALL_READERS))
+def test_readers_refuse_a_fifo_without_blocking(tmp_path, reader):
+    import os
+    fn, name = _ALL_READERS[reader]
+    fifo = tmp_path / name
+    os.mkfifo(fifo)
+    t, exc = _call_with_deadline(fn, fifo)
+    if t.is_alive():   # blocked in open(): release it so the test run can go on, then fail
+        with open(fifo, "wb"):
+            pass
+        t.join(5)
+        pytest.fail(f"{reader} blocked on a FIFO")
+    assert isinstance(exc, ValueError) and "FIFO" in str(exc) and str(fifo) in str(exc)
+
+
+@pytest.mark.skipif(not __import__("os").path.exists("/dev/zero"), reason="needs /dev/zero")
+@pytest.mark.parametrize("reader", list(_ALL_READERS))
+def test_readers_refuse_devices(reader):
+    fn, _ = _ALL_READERS[reader]
+    t, exc = _call_with_deadline(fn, "/dev/zero")
+    assert not t.is_alive(), f"{reader} kept reading /dev/zero"
+    assert isinstance(exc, ValueError) and "character device" in str(exc)
+
+
+def test_directory_and_missing_paths_raise_their_documented_types(tmp_path):
+    for fn, _ in _ALL_READERS.values():
+        with pytest.raises(IsADirectoryError):
+            fn(tmp_path)
+        with pytest.raises(FileNotFoundError):
+            fn(tmp_path / "missing.ply")
+        with pytest.raises(FileNotFoundError):            # a parent that is a file
+            fn(__file__ + "/x.ply")
+
+
+def _compressed_pcd(n: int, payload: bytes | None = None, claim: int | None = None) -> bytes:
+    raw = bytes(12 * n) if payload is None else payload
+    comp = lzf_compress(raw)
+    usize = len(raw) if claim is None else claim
+    return (_pcd_header(["x", "y", "z"], [4, 4, 4], ["F", "F", "F"], [1, 1, 1], n, 1,
+                        "binary_compressed") + struct.pack("<II", len(comp), usize) + comp)
+
+
+def test_lzf_decodes_with_memory_proportional_to_the_output():
+    """Before: ~31 bytes of working memory per output byte (3 GB for a 96 MB cloud)."""
+    import tracemalloc
+    data = bytes(1_500_000) + b"abc" * 50_000 + bytes(range(256)) * 400
+    comp = lzf_compress(data)
+    tracemalloc.start()
+    try:
+        out = lzf_decompress(comp, len(data))
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert out == data
+    # The output itself plus a copy of the input; nothing per output byte beyond that.
+    assert peak < len(data) + 2 * len(comp) + 1_000_000, peak
+
+
+def test_pcd_binary_compressed_huge_claims_refused_before_allocating(tmp_path):
+    path = tmp_path / "c.pcd"
+    # A valid file of 400 k points (4.8 MB) from 55 kB of stream: read, every point kept.
+    path.write_bytes(_compressed_pcd(400_000))
+    pc = gio.read_pcd(path, units="m")
+    assert len(pc) == 400_000 and not pc.points.any()
+    # 8 M points declared on a stream that cannot hold them: refused at the header.
+    head = _pcd_header(["x", "y", "z"], [4, 4, 4], ["F", "F", "F"], [1, 1, 1], 8_000_000, 1,
+                       "binary_compressed")
+    path.write_bytes(head + struct.pack("<II", 1000, 96_000_000) + bytes(1000))
+    with pytest.raises(ValueError, match="88x at most"):
+        gio.read_pcd(path)
+    path.write_bytes(head + struct.pack("<II", 2**31, 96_000_000) + bytes(1000))
+    with pytest.raises(ValueError, match="truncated"):
+        gio.read_pcd(path)
+
+
+def _ply_bytes(header_lines: list[str], body: bytes) -> bytes:
+    return ("\n".join(["ply", *header_lines, "end_header"]) + "\n").encode() + body
+
+
+def test_ply_end_header_only_as_a_whole_line(tmp_path, cloud):
+    pts = cloud[0][:20]
+    body = pts.astype("<f4").tobytes()
+    path = tmp_path / "e.ply"
+    path.write_bytes(_ply_bytes(["format binary_little_endian 1.0",
+                                 "comment the word end_header in a comment is not the end",
+                                 f"element vertex {len(pts)}", "property float x",
+                                 "property float y", "property float z"], body))
+    np.testing.assert_array_equal(gio.read_ply(path, units="m").points, pts)
+    flags = np.zeros(len(pts), dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("end_header_flag", "u1")])
+    for i, c in enumerate("xyz"):
+        flags[c] = pts[:, i]
+    path.write_bytes(_ply_bytes(["format binary_little_endian 1.0", f"element vertex {len(pts)}",
+                                 "property float x", "property float y", "property float z",
+                                 "property uchar end_header_flag"], flags.tobytes()))
+    np.testing.assert_array_equal(gio.read_ply(path, units="m").points, pts)
+
+
+_XYZ_PROPS = ["format ascii 1.0", "element vertex 2", "property float x", "property float y",
+              "property float z"]
+
+
+def test_ascii_rows_are_checked_one_by_one(tmp_path):
+    """`1 2` then `3 4 5 6` has the right total (6 values) but no row is a point."""
+    ply = tmp_path / "r.ply"
+    ply.write_bytes(_ply_bytes(_XYZ_PROPS, b"1 2\n3 4 5 6\n"))
+    with pytest.raises(ValueError, match=r"line 8: PLY vertex row has 2 values, expected 3"):
+        gio.read_ply(ply)
+    pcd = tmp_path / "r.pcd"
+    pcd.write_bytes(_pcd_header(["x", "y", "z"], [4, 4, 4], ["F", "F", "F"], [1, 1, 1], 2, 1, "ascii")
+                    + b"1 2\n3 4 5 6\n")
+    with pytest.raises(ValueError, match=r"line 12: PCD ascii row has 2 values, expected 3"):
+        gio.read_pcd(pcd)
+    pcd.write_bytes(_pcd_header(["x", "y", "z"], [4, 4, 4], ["F", "F", "F"], [1, 1, 1], 2, 1, "ascii")
+                    + b"1 2 3\n4 5 6\n7 8 9\n")
+    with pytest.raises(ValueError, match="3 rows, expected 2 points"):
+        gio.read_pcd(pcd)
+
+
+@pytest.mark.parametrize("value, problem", [
+    ("nan", "not an integer"), ("1e30", "not an integer"), ("2.7", "not an integer"),
+    ("256", r"outside the range of uint8 \[0, 255\]"), ("-1", "outside the range of uint8"),
+])
+def test_ascii_integer_properties_parse_as_integers_in_range(tmp_path, value, problem):
+    path = tmp_path / "i.ply"
+    path.write_bytes(_ply_bytes(_XYZ_PROPS[:1] + ["element vertex 2"] + _XYZ_PROPS[2:]
+                                + ["property uchar red", "property uchar green", "property uchar blue"],
+                                f"1 2 3 10 20 30\n4 5 6 {value} 0 0\n".encode()))
+    with pytest.raises(ValueError, match=problem):
+        gio.read_ply(path)
+    pcd = tmp_path / "i.pcd"
+    pcd.write_bytes(_pcd_header(["x", "y", "z", "label"], [4, 4, 4, 1], ["F", "F", "F", "U"],
+                                [1, 1, 1, 1], 2, 1, "ascii") + f"1 2 3 4\n4 5 6 {value}\n".encode())
+    with pytest.raises(ValueError, match=problem):
+        gio.read_pcd(pcd)
+
+
+def test_ascii_integer_properties_keep_their_values(tmp_path):
+    path = tmp_path / "i.ply"
+    path.write_bytes(_ply_bytes(_XYZ_PROPS[:1] + ["element vertex 2"] + _XYZ_PROPS[2:]
+                                + ["property uchar red", "property uchar green", "property uchar blue"],
+                                b"1 2 3 +10 20 255\n4 5 6 0 007 1\n"))
+    np.testing.assert_array_equal(gio.read_ply(path, units="m").colors, [[10, 20, 255], [0, 7, 1]])
+
+
+_PCD_XYZ = dict(fields=["x", "y", "z"], sizes=[4, 4, 4], types=["F", "F", "F"], counts=[1, 1, 1])
+
+
+@pytest.mark.parametrize("edit, problem", [
+    ((b"WIDTH 2", b"WIDTH -1"), "WIDTH must be one integer >= 0"),
+    ((b"POINTS 2", b"POINTS -1"), "POINTS must be one integer >= 0"),
+    ((b"POINTS 2", b"POINTS 2.0"), "POINTS must be one integer"),
+    ((b"FIELDS x y z", b"FIELDS x y x"), "names 'x' twice"),
+    ((b"HEIGHT 1", b"HEIGHT 1\nHEIGHT 1"), "HEIGHT twice"),
+    ((b"VERSION 0.7", b"VERSON 0.7"), "not a PCD header keyword"),
+    ((b"COUNT 1 1 1", b"COUNT 1 1 3"), "'z' has COUNT 3"),
+])
+def test_pcd_header_inconsistencies(tmp_path, edit, problem):
+    content = _pcd_header(**_PCD_XYZ, width=2, height=1, data="binary") + bytes(24)
+    assert edit[0] in content
+    path = tmp_path / "h.pcd"
+    path.write_bytes(content.replace(edit[0], edit[1], 1))
+    with pytest.raises(ValueError, match=problem):
+        gio.read_pcd(path)
+
+
+@pytest.mark.parametrize("size, type_", [(1, "U"), (8, "F"), (2, "I")])
+def test_pcd_rgb_of_the_wrong_size_is_a_precise_error(tmp_path, size, type_):
+    path = tmp_path / "rgb.pcd"
+    path.write_bytes(_pcd_header(["x", "y", "z", "rgb"], [4, 4, 4, size], ["F", "F", "F", type_],
+                                 [1, 1, 1, 1], 1, 1, "binary") + bytes(12 + size))
+    with pytest.raises(ValueError, match=f"'rgb' has SIZE {size}; packed colours .* have SIZE 4"):
+        gio.read_pcd(path)
+
+
+def test_pcd_accepts_any_number_of_comment_lines(tmp_path, cloud):
+    pts = cloud[0][:5]
+    path = tmp_path / "c.pcd"
+    gio.write_pcd(path, pts, data="ascii")
+    path.write_bytes(b"# a comment\n" * 500 + b"\n" * 10 + path.read_bytes())
+    np.testing.assert_allclose(gio.read_pcd(path, units="m").points, pts, atol=1e-7)
+
+
+def test_pcd_binary_must_hold_exactly_the_declared_points(tmp_path, cloud):
+    pts = cloud[0][:10]
+    path = tmp_path / "b.pcd"
+    gio.write_pcd(path, pts)
+    good = path.read_bytes()
+    path.write_bytes(good[:-1])
+    with pytest.raises(ValueError, match="truncated"):
+        gio.read_pcd(path)
+    path.write_bytes(good + bytes(12))
+    with pytest.raises(ValueError, match="trailing bytes"):
+        gio.read_pcd(path)
+
+
+def _write_binary_mesh(path, vertices, faces, declared_faces=None, fmt="binary_little_endian"):
+    e = "<" if "little" in fmt else ">"
+    verts = np.asarray(vertices, dtype=e + "f4")
+    f = np.zeros(len(faces), dtype=[("n", "u1"), ("idx", e + "i4", (3,))])
+    f["n"], f["idx"] = 3, np.asarray(faces, dtype=int).reshape(-1, 3)
+    head = [f"format {fmt} 1.0", f"element vertex {len(verts)}", "property float x", "property float y",
+            "property float z", f"element face {len(faces) if declared_faces is None else declared_faces}",
+            "property list uchar int vertex_indices"]
+    path.write_bytes(_ply_bytes(head, verts.tobytes() + f.tobytes()))
+
+
+_TETRA_V = [[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]]
+_TETRA_F = [[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]]
+
+
+def test_read_mesh_validates_faces(tmp_path):
+    path = tmp_path / "m.ply"
+    _write_binary_mesh(path, _TETRA_V, _TETRA_F)
+    mesh = gio.read_mesh(path)
+    np.testing.assert_array_equal(mesh.faces, _TETRA_F)
+    np.testing.assert_array_equal(mesh.vertices, _TETRA_V)
+    _write_binary_mesh(path, _TETRA_V, _TETRA_F[:3] + [[1, 2, 9]])
+    with pytest.raises(ValueError, match=r"face 3 refers to vertex 9, outside \[0, 4\)"):
+        gio.read_mesh(path)
+    _write_binary_mesh(path, _TETRA_V, _TETRA_F[:3] + [[1, -2, 3]])
+    with pytest.raises(ValueError, match="refers to vertex -2"):
+        gio.read_mesh(path)
+    _write_binary_mesh(path, _TETRA_V, _TETRA_F[:3], declared_faces=4)     # one face missing
+    with pytest.raises(ValueError, match="truncated"):
+        gio.read_mesh(path)
+    _write_binary_mesh(path, _TETRA_V, [], declared_faces=0)
+    with pytest.raises(ValueError, match="no triangles"):
+        gio.read_mesh(path)
+    ascii_ply = tmp_path / "a.ply"
+    ascii_ply.write_bytes(_ply_bytes(["format ascii 1.0", "element vertex 3", "property float x",
+                                      "property float y", "property float z", "element face 2",
+                                      "property list uchar int vertex_indices"],
+                                     b"0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n"))
+    with pytest.raises(ValueError, match="truncated"):
+        gio.read_mesh(ascii_ply)
+    ascii_ply.write_bytes(ascii_ply.read_bytes().replace(b"3 0 1 2\n", b"3 0 1 2\n3 0 1\n"))
+    with pytest.raises(ValueError, match="list length 3 requires 4"):
+        gio.read_mesh(ascii_ply)
+    obj = tmp_path / "m.obj"
+    obj.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 9\n")
+    with pytest.raises(ValueError, match="m.obj"):
+        gio.read_mesh(obj)
+
+
+def test_truncated_binary_ply_is_an_error_at_every_cut(tmp_path, cloud):
+    pts, nrm, col = cloud
+    path = tmp_path / "t.ply"
+    gio.write_ply(path, pts[:8], nrm[:8], col[:8])
+    good = path.read_bytes()
+    body = good.index(b"end_header\n") + len(b"end_header\n")
+    for cut in range(body, len(good)):
+        path.write_bytes(good[:cut])
+        with pytest.raises(ValueError, match="truncated"):
+            gio.read_ply(path)
+    path.write_bytes(good + b"\0")
+    with pytest.raises(ValueError, match="the header does not describe the data"):
+        gio.read_ply(path)
+
+
+def test_writers_refuse_complex_arrays(tmp_path):
+    pts = np.zeros((3, 3), dtype=complex)
+    for write in (gio.write_ply, gio.write_pcd):
+        with pytest.raises(TypeError, match="complex"):
+            write(tmp_path / "c.out", pts)
+        with pytest.raises(TypeError, match="complex"):
+            write(tmp_path / "c.out", np.zeros((3, 3)), normals=pts + 1j)
+        with pytest.raises(TypeError, match="real numeric"):
+            write(tmp_path / "c.out", np.zeros((3, 3)).astype(str))
