@@ -242,6 +242,7 @@ def make_cluttered_scene(
     table_size: float = 0.8,
     occlusion_samples: int = 4000,
     max_tries: int = 1000,
+    target_pose=None,
 ) -> Scene:
     """A cluttered tabletop scene with the target's occlusion in ``occlusion_range``.
 
@@ -265,6 +266,10 @@ def make_cluttered_scene(
         table_size: side of the square support plane (metres), centred on the target.
         occlusion_samples: surface samples used to estimate occlusion.
         max_tries: layouts drawn before giving up with ``RuntimeError``.
+        target_pose: ``None`` (a random stable resting pose at the table centre, redrawn per
+            layout) or the target's fixed pose ``(7,)`` object → world, e.g. where a dropped
+            object came to rest (it should touch ``z = 0`` and lie within the table); only
+            clutter and viewpoint are then redrawn.
     """
     import trimesh
 
@@ -299,6 +304,12 @@ def make_cluttered_scene(
     if not (isinstance(occlusion_samples, (int, np.integer)) and occlusion_samples >= 100):
         raise ValueError(f"occlusion_samples must be an int >= 100, got {occlusion_samples!r}")
 
+    fixed_target = None
+    if target_pose is not None:
+        from .conventions import as_pose
+
+        fixed_target = matrix_from_pose(as_pose(target_pose, "target_pose"))
+
     rng = np.random.default_rng(seed)
     diameter = mesh_diameter(target_mesh)
     target = _body(target_mesh)
@@ -322,7 +333,8 @@ def make_cluttered_scene(
     samples, _ = sample_surface(target_mesh, occlusion_samples, rng)
     tol = max(1e-4, 2e-3 * diameter)
     for attempt in range(1, max_tries + 1):
-        layout = _draw_layout(rng, bodies, occluder, table_size, d_lo, d_hi, e_lo, e_hi)
+        layout = _draw_layout(rng, bodies, occluder, table_size, d_lo, d_hi, e_lo, e_hi,
+                              fixed_target)
         if layout is None:
             continue
         poses, cam = layout
@@ -360,13 +372,17 @@ _PARKED = np.eye(4)
 _PARKED[2, 3] = -1e3  # far below the table: out of every ray's way
 
 
-def _draw_layout(rng, bodies, occluder, table_size, d_lo, d_hi, e_lo, e_hi):
+def _draw_layout(rng, bodies, occluder, table_size, d_lo, d_hi, e_lo, e_hi, fixed_target=None):
     """Random poses (target at the table centre, clutter around it) and a camera, or None.
 
     Clutter that finds no free spot on the table is parked out of sight, so the number of
-    visible clutter objects may be smaller than requested.
+    visible clutter objects may be smaller than requested. ``fixed_target`` (4 × 4), if given,
+    is the target's pose instead of a random resting one.
     """
-    target_pose = bodies[0].rest(rng, np.zeros(2), rng.uniform(0, 2 * np.pi))
+    if fixed_target is None:
+        target_pose = bodies[0].rest(rng, np.zeros(2), rng.uniform(0, 2 * np.pi))
+    else:
+        target_pose = fixed_target.copy()
     centre, r0, h0 = bodies[0].footprint(target_pose)
     azimuth = rng.uniform(0, 2 * np.pi)
     elevation = rng.uniform(e_lo, e_hi)

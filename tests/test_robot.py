@@ -1,0 +1,306 @@
+"""Robot scenario (SPEC §10): the simulator's table, the drop, the reach filter, the grasp CLI."""
+
+import json
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+import graspdens as gd
+from graspdens.conventions import compose_poses, invert_pose, matrix_from_quat, transform_points
+from graspdens.grasp import GraspSimulator
+from graspdens.learning.drop import drop_object
+from graspdens.learning.grasp_cli import main as cli_main
+from graspdens.learning.grasp_cli import table_from_plane
+from graspdens.learning.reach import REJECTIONS, ReachModel, feasible_grasps
+from graspdens.learning.robot import RobotScenario, choose_grasp
+
+DOWN = np.array([0.0, 1.0, 0.0, 0.0])      # hand +z = object −z (x-axis half turn)
+IDENTITY = np.array([0.0, 0, 0, 1, 0, 0, 0])
+
+
+def hand(position, quat=DOWN):
+    return np.r_[position, quat]
+
+
+def hand_box_corners(sim, result):
+    """World corners of every link box at the trial's final joints (an independent check)."""
+    import mujoco
+    m, d = sim.model, sim.data
+    d.qpos[:] = 0
+    d.qpos[:7] = result.pose
+    d.qpos[sim._spread_adr] = result.joints[0]
+    d.qpos[sim._prox_adr] = result.joints[[1, 3, 5]]
+    d.qpos[sim._dist_adr] = result.joints[[2, 4, 6]]
+    mujoco.mj_kinematics(m, d)
+    out = []
+    signs = np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1])).reshape(3, -1).T
+    for name in ("f1_prox", "f1_dist", "f2_prox", "f2_dist", "f3_prox", "f3_dist"):
+        g = m.geom(name).id
+        out.append(d.geom_xpos[g] + (signs * m.geom_size[g]) @ d.geom_xmat[g].reshape(3, 3).T)
+    return np.concatenate(out)
+
+
+@pytest.fixture(scope="module")
+def mug():
+    return gd.grasp.load_object("mug")
+
+
+@pytest.fixture(scope="module")
+def tabled(mug):
+    # The table top is the mug's base plane (its frame = the object frame).
+    return GraspSimulator(mug, table=IDENTITY)
+
+
+# ----------------------------------------------------------------------- the table
+
+def test_hand_below_the_table_is_an_initial_collision(mug, tabled):
+    # Far from the mug (0.3 m aside), palm face 1 cm above the table: the open fingers reach
+    # about 5 cm below the palm face, into the table.
+    low = hand([0.3, 0, 0.01])
+    r = tabled.trial(low)
+    assert r.reason == "initial collision" and not r.success
+    assert GraspSimulator(mug).trial(low).reason == "no contact"
+    assert tabled.initial_collision(np.stack([low, hand([0.3, 0, 0.2])])).tolist() == [True, False]
+
+
+def test_fingers_closing_towards_the_table_stop_at_it(mug, tabled):
+    # Palm 7 cm above the table, far from the mug: closing sweeps the fingertips down.
+    start = hand([0.3, 0, 0.07])
+    free = GraspSimulator(mug).trial(start)
+    r = tabled.trial(start)
+    assert r.reason == "no contact" and len(r.contacts) == 0 and r.epsilon == 0.0
+    lowest = hand_box_corners(tabled, r)[:, 2].min()
+    # Stopped within the contact tolerance of the table top, never through it ...
+    assert -1e-6 <= lowest <= tabled.touch + 1e-6
+    # ... while without the table the same fingers sweep on through z = 0 to their limits.
+    assert np.all(r.joints[[1, 3, 5]] < free.joints[[1, 3, 5]] - 0.1)
+
+
+def test_table_contacts_never_count_in_epsilon(mug, tabled):
+    # Random top-down grasps of the upright mug standing on the table: whatever touches the
+    # table, every reported contact lies on the object, above the table plane's contact band.
+    rng = np.random.default_rng(3)
+    n = 60
+    rot = Rotation.from_euler("xyz", np.c_[np.pi + rng.normal(0, 0.3, n), rng.normal(0, 0.3, n),
+                                           rng.uniform(0, 2 * np.pi, n)]).as_quat()
+    poses = np.c_[rng.uniform(-0.03, 0.03, (n, 2)), rng.uniform(0.1, 0.13, n), rot[:, [3, 0, 1, 2]]]
+    touched_table = 0
+    for p in poses:
+        r = tabled.trial(p)
+        corners = hand_box_corners(tabled, r)
+        touched_table += corners[:, 2].min() <= tabled.touch + 1e-6
+        if len(r.contacts):
+            # Contact normals of table contacts would be exactly −z (into the table).
+            assert not np.any(r.contacts.normals[:, 2] < -0.999)
+            assert np.all(r.contacts.positions[:, 2] > 1e-3)
+    assert touched_table > 0          # the test does exercise hand–table contact
+
+
+def test_no_table_and_a_table_out_of_reach_agree_bit_for_bit(mug):
+    rng = np.random.default_rng(0)
+    x = gd.grasp.initial_density(mug, n=200).sample(40, seed=1)
+    plain = GraspSimulator(mug).trials(x, workers=1, progress=False)
+    far = GraspSimulator(mug, table=[0, 0, -10.0, 1, 0, 0, 0]).trials(x, workers=1, progress=False)
+    assert rng is not None
+    for a, b in zip(plain, far):
+        assert (a.reason, a.epsilon, a.approach) == (b.reason, b.epsilon, b.approach)
+        assert np.array_equal(a.joints, b.joints)
+
+
+def test_table_survives_pickling(tabled):
+    import pickle
+    copy = pickle.loads(pickle.dumps(tabled))
+    assert np.array_equal(copy.table, tabled.table)
+    assert copy.trial(hand([0.3, 0, 0.01])).reason == "initial collision"
+
+
+@pytest.mark.parametrize("table, exc, match", [
+    ([0, 0, 0, 1, 0, 0], ValueError, "shape"),
+    ([0, 0, 0, 2, 0, 0, 0], ValueError, "unit"),
+    ([0, 0, np.nan, 1, 0, 0, 0], ValueError, "NaN"),
+    ([0, 0, 1e9, 1, 0, 0, 0], ValueError, "more than 100 m"),
+    ("table", TypeError, "pose"),
+])
+def test_bad_tables(mug, table, exc, match):
+    with pytest.raises(exc, match=match):
+        GraspSimulator(mug, table=table)
+
+
+# ----------------------------------------------------------------------- drop
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_dropped_object_rests_on_the_table(mug, seed):
+    r = drop_object(mug, seed)
+    assert r.settled
+    verts = np.concatenate([v for v, _ in mug.parts])
+    z = transform_points(r.pose, verts)[:, 2]
+    assert abs(z.min()) < 1e-9          # lowest vertex on z = 0 (after the sink correction)
+    assert 0 <= r.sink < 1e-3           # the soft contact sank it by well under 1 mm
+    # Statically stable: the centre of mass projects inside the hull of the support points.
+    from scipy.spatial import ConvexHull, Delaunay
+    support = transform_points(r.pose, verts)[z < 2e-3][:, :2]
+    com = transform_points(r.pose, mug.center)[:2]
+    if len(support) >= 3 and ConvexHull(support).volume > 1e-8:
+        assert Delaunay(support).find_simplex(com) >= 0
+    assert np.array_equal(drop_object(mug, seed).pose, r.pose)   # deterministic
+
+
+def test_drop_bad_inputs(mug):
+    with pytest.raises(ValueError, match="seed"):
+        drop_object(mug, -1)
+    with pytest.raises(ValueError, match="height"):
+        drop_object(mug, 0, height=(0.05, 0.01))
+    with pytest.raises(ValueError, match="max_time"):
+        drop_object(mug, 0, max_time=1e9)
+
+
+# ----------------------------------------------------------------------- reach
+
+def random_density(rng, n):
+    pos = rng.uniform(-0.1, 0.1, (n, 3)) + [0, 0, 0.05]
+    q = rng.normal(size=(n, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    return gd.SE3Density(np.c_[pos, q], position_bandwidth=0.02, orientation_bandwidth=0.5)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_reach_filter_never_returns_an_infeasible_grasp(mug, seed):
+    rng = np.random.default_rng(seed)
+    density = random_density(rng, 30)
+    pose = drop_object(mug, seed).pose
+    reach = ReachModel(max_tilt=np.radians(rng.uniform(30, 90)), base=(0.0, -0.3, 0.0),
+                       min_reach=0.1, max_reach=rng.uniform(0.3, 0.45))
+    c = choose_grasp(density, pose, obj=mug, reach=reach, candidates=300, seed=seed)
+    assert c.candidates == 300 and sum(c.rejections.values()) + c.feasible == 300
+    assert list(c.rejections) == list(REJECTIONS)
+    if not c.found:
+        return
+    g = c.grasp_world
+    # Independent checks of the three constraints.
+    approach = matrix_from_quat(g[3:])[:, 2]
+    assert np.degrees(np.arccos(-approach[2])) <= np.degrees(reach.max_tilt) + 1e-6
+    assert reach.min_reach <= np.linalg.norm(g[:3] - reach.base) <= reach.max_reach
+    sim = GraspSimulator(mug, table=invert_pose(pose))
+    assert sim.trial(compose_poses(invert_pose(pose), g)).reason != "initial collision"
+    # The choice is the feasible draw of highest density: recomputing it gives the same value.
+    aligned = density.transformed(pose)
+    logp = np.log(aligned.evaluate(g[None])[0]) + aligned.log_normalizer
+    assert np.isclose(logp, c.log_density, rtol=1e-9, atol=1e-9)
+
+
+def test_feasible_grasps_counts_each_rejection_once(mug):
+    rng = np.random.default_rng(5)
+    g = random_density(rng, 50).sample(200, seed=0)
+    sim = GraspSimulator(mug, table=IDENTITY)
+    ok, counts = feasible_grasps(g, ReachModel(), sim, IDENTITY)
+    assert ok.sum() + sum(counts.values()) == len(g)
+
+
+def test_bad_reach_models():
+    with pytest.raises(ValueError, match="max_tilt"):
+        ReachModel(max_tilt=4.0)
+    with pytest.raises(ValueError, match="min_reach"):
+        ReachModel(min_reach=0.9, max_reach=0.5)
+    with pytest.raises(ValueError, match="base"):
+        ReachModel(base=(0, 0))
+
+
+# ----------------------------------------------------------------------- attempts
+
+@pytest.fixture(scope="module")
+def upright_drop_seed(mug):
+    # An upright landing, where side grasps of the thesis' kind exist with the table present.
+    for s in range(40):
+        if matrix_from_quat(drop_object(mug, s).pose[3:])[2, 2] > 0.99:
+            return s
+    pytest.skip("no upright landing in 40 drops")
+
+
+def test_true_pose_and_a_good_density_succeed(mug, upright_drop_seed):
+    robot = RobotScenario(mug, candidates=200)
+    pose = robot.drop(upright_drop_seed).pose
+    # Known good grasps in the object frame: those of the initial density's particles that
+    # approach within the reach cone (at most horizontal) and succeed.
+    sim = GraspSimulator(mug, table=invert_pose(pose))
+    q = gd.grasp.initial_density(mug, n=2000)
+    x = q.particles
+    approach = matrix_from_quat(compose_poses(pose[None], x)[:, 3:])[:, :, 2]
+    side = -approach[:, 2] >= -1e-3
+    ok = np.array([sim.trial(p).success for p in x[side]])
+    assert ok.sum() >= 3
+    good = gd.SE3Density(x[side][ok], position_bandwidth=0.001, orientation_bandwidth=0.02)
+    a = robot.attempt(good, upright_drop_seed, pose_given=True)
+    assert a.success and a.reason == "success" and a.epsilon > 0.05
+    assert a.pose_error == (0.0, 0.0)
+    assert np.allclose(compose_poses(a.true_pose, a.grasp_object), a.grasp_world)
+    again = robot.attempt(good, upright_drop_seed, pose_given=True)
+    assert np.array_equal(again.grasp_world, a.grasp_world)       # deterministic
+
+
+def test_estimated_attempt_records_everything(mug):
+    robot = RobotScenario(mug, candidates=100, chains=2)
+    density = gd.grasp.initial_density(mug, n=100)
+    a = robot.attempt(density, 0)
+    assert not a.pose_given and a.pose_error[0] >= 0
+    assert set(a.seconds) >= {"drop", "scan", "pose", "choice", "total"}
+    assert sum(a.rejections.values()) + a.choice.feasible == 100
+
+
+def test_table_from_plane_is_the_plane():
+    n = np.array([0.1, -0.2, -0.97])
+    n /= np.linalg.norm(n)
+    t = table_from_plane(n, -0.3)
+    assert np.allclose(matrix_from_quat(t[3:])[:, 2], -n)        # turned upwards
+    assert np.isclose(t[:3] @ -n, 0.3)                            # origin on the plane
+
+
+# ----------------------------------------------------------------------- CLI
+
+@pytest.fixture(scope="module")
+def scan(tmp_path_factory):
+    d = tmp_path_factory.mktemp("scan")
+    assert cli_main(["scene", "mug", "--out", str(d / "scan.ply"), "--truth", str(d / "truth.json"),
+                     "--seed", "4"]) == 0
+    return d
+
+
+def test_cli_grasp_end_to_end(scan, mug):
+    density = gd.grasp.initial_density(mug, n=200)
+    density.save(scan / "d.npz")
+    out = scan / "result.json"
+    rc = cli_main(["grasp", "mug", "--density", str(scan / "d.npz"), "--scene", str(scan / "scan.ply"),
+                   "--out", str(out), "--image", str(scan / "g.png"), "--candidates", "200",
+                   "--chains", "2"])
+    assert rc == 0
+    res = json.loads(out.read_text())
+    for key in ("object_pose", "grasp_pose", "grasp_pose_object", "log_density", "rejections"):
+        assert key in res
+    assert np.allclose(compose_poses(np.array(res["object_pose"]), np.array(res["grasp_pose_object"])),
+                       res["grasp_pose"])
+    assert set(res["rejections"]) == set(REJECTIONS)
+    assert (scan / "g.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    truth = json.loads((scan / "truth.json").read_text())
+    assert len(truth["object_pose"]) == 7
+
+
+def test_cli_bad_inputs(scan, tmp_path, capsys, mug):
+    d = tmp_path / "d.npz"
+    gd.grasp.initial_density(mug, n=50).save(d)
+    base = ["grasp", "mug", "--out", str(tmp_path / "r.json")]
+    assert cli_main(base + ["--density", str(tmp_path / "missing.npz"), "--scene", str(scan / "scan.ply")]) == 2
+    assert "no such file" in capsys.readouterr().err
+    bad = tmp_path / "bad.ply"
+    bad.write_text("not a ply file")
+    assert cli_main(base + ["--density", str(d), "--scene", str(bad)]) == 2
+    assert "error" in capsys.readouterr().err
+    # A density whose grasps all come from below the table: nothing is feasible.
+    below = gd.SE3Density(np.array([[0, 0, -0.2, 1, 0, 0, 0.0]]), position_bandwidth=1e-3,
+                          orientation_bandwidth=0.01)
+    below.save(tmp_path / "below.npz")
+    truth = json.loads((scan / "truth.json").read_text())
+    assert truth["object"] == "mug"
+    rc = cli_main(base + ["--density", str(tmp_path / "below.npz"), "--scene", str(scan / "scan.ply"),
+                          "--candidates", "50", "--chains", "1"])
+    assert rc == 2 and "no feasible grasp" in capsys.readouterr().err
+    assert cli_main(["scene", "mug", "--out", str(tmp_path / "s.txt")]) == 2
