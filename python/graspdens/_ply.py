@@ -245,6 +245,24 @@ def ply_layout(path: Path, raw: bytes, required: tuple[str, ...] = ()) -> PlyLay
     return PlyLayout(fmt, elements, body, offsets, sizes)
 
 
+_TYPE_NAMES = {"i1": "char", "u1": "uchar", "i2": "short", "u2": "ushort", "i4": "int",
+               "u4": "uint", "f4": "float", "f8": "double"}
+
+
+def canonical_header(layout: PlyLayout) -> bytes:
+    """The header rewritten without comments, ``\\n`` line ends, the spec's type names: what
+    any PLY loader parses alike (trimesh, e.g., trips on CRLF lines and bare comments)."""
+    lines = ["ply", f"format {layout.fmt} 1.0"]
+    for el in layout.elements:
+        lines.append(f"element {el.name} {el.count}")
+        for prop in el.props:
+            if len(prop) == 2:
+                lines.append(f"property {_TYPE_NAMES[prop[1]]} {prop[0]}")
+            else:
+                lines.append(f"property list {_TYPE_NAMES[prop[1]]} {_TYPE_NAMES[prop[2]]} {prop[0]}")
+    return ("\n".join(lines) + "\nend_header\n").encode("ascii")
+
+
 def _vertex_columns(path: Path, raw: bytes, layout: PlyLayout) -> tuple[dict[str, np.ndarray], list[str]]:
     vertex = next((e for e in layout.elements if e.name == "vertex"), None)
     if vertex is None:

@@ -32,7 +32,7 @@ import numpy as np
 from ._io_common import (SUSPICIOUS_DIAGONAL_M, UNIT_SCALE, PointCloud, UnitsWarning, check_path,
                          read_regular_file, unit_scale)
 from ._pcd import read_pcd, write_pcd
-from ._ply import ply_layout, read_ply, write_ply
+from ._ply import canonical_header, ply_layout, read_ply, write_ply
 from ._text_formats import read_nuklei_txt, read_segments, read_xyz
 
 __all__ = [
@@ -68,8 +68,10 @@ def read_point_cloud(path, *, units: str | None = None) -> PointCloud:
     return reader(p, units=units)
 
 
-def _ply_mesh_counts(p: Path, raw: bytes) -> tuple[int, int]:
-    """(vertices, triangles) a PLY mesh declares, its data checked complete against the header.
+def _checked_ply_mesh(p: Path, raw: bytes) -> tuple[bytes, tuple[int, int]]:
+    """(canonical file, (vertices, triangles) declared) of a PLY mesh whose data are checked
+    complete against the header. The canonical file has the header rewritten plainly (see
+    :func:`canonical_header`) so the loader reads the header this module validated.
 
     A polygon of k >= 3 corners is k - 2 triangles (trimesh fans them); a face of fewer
     corners is an error here rather than a silently dropped face.
@@ -87,7 +89,7 @@ def _ply_mesh_counts(p: Path, raw: bytes) -> tuple[int, int]:
     if sizes.size and sizes.min() < 3:
         i = int(np.argmin(sizes))
         raise ValueError(f"{p}: PLY face {i} has {int(sizes[i])} vertices; faces need at least 3")
-    return counts["vertex"], int((sizes - 2).sum())
+    return canonical_header(layout) + raw[layout.body:], (counts["vertex"], int((sizes - 2).sum()))
 
 
 def read_mesh(path, *, units: str = "m"):
@@ -111,7 +113,9 @@ def read_mesh(path, *, units: str = "m"):
     scale, _, _ = unit_scale(units)
     p, raw = read_regular_file(path)
     file_type = p.suffix.lower().lstrip(".")
-    declared = _ply_mesh_counts(p, raw) if file_type == "ply" else None
+    declared = None
+    if file_type == "ply":
+        raw, declared = _checked_ply_mesh(p, raw)
     try:
         # From the bytes already read: the loader never opens the path itself (no second,
         # possibly blocking open); relative resources (OBJ materials) resolve beside the file.
