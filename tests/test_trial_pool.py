@@ -19,7 +19,8 @@ import pytest
 import graspdens as gd
 from graspdens.grasp import GraspSimulator
 from graspdens.grasp._worker import CRASH_AT_ENV, CRASH_ONCE_ENV
-from graspdens.grasp.parallel import TrialPool, WorkerCrashError, iter_trials, run_trials
+from graspdens.grasp.parallel import (TrialPool, WorkerCrashError, WorkerDiedWarning, iter_trials,
+                                      run_trials)
 from graspdens.grasp.simulator import validate_poses
 
 N = 60
@@ -116,13 +117,23 @@ def test_bad_use(mug, poses):
         pool.map(np.zeros((3, 6)))
     first = pool.imap(poses, progress=False)
     next(first)
-    with pytest.raises(RuntimeError, match="still running"):
-        next(pool.imap(poses, progress=False))
-    first.close()
+    second = pool.imap(poses[:5], progress=False)      # abandons the first: one call at a time
+    with pytest.raises(RuntimeError, match="abandoned"):
+        next(first)
+    assert sum(len(res) for _, res in second) == 5
     assert pool.map(poses[:0]) == []
     pool.close()
     with pytest.raises(RuntimeError, match="closed"):
         pool.map(poses)
+
+
+def test_exception_in_a_worker_reaches_the_caller(mug):
+    # Rows of 6 numbers bypass validation (private entry) and break the trial itself.
+    with TrialPool(mug, workers=2) as pool:
+        with pytest.raises(ValueError, match="unpack") as info:
+            pool._map(np.zeros((4, 6)), False, None)
+        assert "in the grasp-trial worker process" in str(info.value.__cause__)
+        assert len(pool.map(np.array([[0, 0, 0.3, 1, 0, 0, 0.0]]), progress=False)) == 1
 
 
 # --------------------------------------------------------------------------- never hang
@@ -161,14 +172,17 @@ def test_killed_worker_costs_only_a_retry(mug, poses, serial, tmp_path, monkeypa
     monkeypatch.setenv(CRASH_AT_ENV, "23")
     monkeypatch.setenv(CRASH_ONCE_ENV, str(tmp_path / "crashed"))
     with TrialPool(mug, workers=2, chunksize=8) as pool:
-        _same(pool.map(poses, progress=False), serial)
+        with pytest.warns(WorkerDiedWarning, match=r"exit code 86\) holding poses 16\.\.23"):
+            got = pool.map(poses, progress=False)
+    _same(got, serial)
     assert (tmp_path / "crashed").exists()       # a worker did die at pose 23
 
 
 def test_pose_that_kills_every_worker_is_named(mug, poses, monkeypatch):
     monkeypatch.setenv(CRASH_AT_ENV, "37")
     with TrialPool(mug, workers=2, chunksize=8) as pool:
-        with pytest.raises(WorkerCrashError, match=r"poses 32\.\.39.*pose 37 killed it too"):
+        with pytest.raises(WorkerCrashError, match=r"poses 32\.\.39.*pose 37 killed it too"), \
+                pytest.warns(WorkerDiedWarning):
             pool.map(poses, progress=False)
         monkeypatch.delenv(CRASH_AT_ENV)
         # Replacement workers start with the hook off: the pool is still usable.
@@ -178,6 +192,7 @@ def test_pose_that_kills_every_worker_is_named(mug, poses, monkeypatch):
 
 
 @linux_only
+@pytest.mark.filterwarnings("ignore::graspdens.grasp.parallel.WorkerDiedWarning")
 def test_worker_killed_from_outside(mug, poses, serial):
     with TrialPool(mug, workers=2, chunksize=3) as pool:
         out = [None] * N
@@ -253,8 +268,11 @@ def test_ray_actor_death_is_retried(mug, poses, serial, tmp_path, monkeypatch):
     monkeypatch.setenv(CRASH_ONCE_ENV, str(tmp_path / "crashed"))
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, ignore_reinit_error=True)
     try:
-        with TrialPool(mug, workers=2, executor="ray", chunksize=5) as pool:
+        with TrialPool(mug, workers=2, executor="ray", chunksize=5) as pool, \
+                pytest.warns(WorkerDiedWarning) as died:
             got = pool.map(poses[:30], progress=False)
+        # The actor held up to two chunks (two in flight per actor): each was retried.
+        assert any("holding poses 10..14" in str(w.message) for w in died)
     finally:
         ray.shutdown()
     assert (tmp_path / "crashed").exists()

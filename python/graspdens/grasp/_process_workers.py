@@ -18,6 +18,7 @@ import signal
 import subprocess
 import sys
 import threading
+import warnings
 import weakref
 from dataclasses import dataclass
 
@@ -38,6 +39,12 @@ class WorkerCrashError(RuntimeError):
     """A trial chunk killed its worker process twice (or a worker could not start)."""
 
     __module__ = "graspdens.grasp.parallel"   # where it is documented and exported
+
+
+class WorkerDiedWarning(RuntimeWarning):
+    """A worker died and the chunk it held is being retried on a fresh one."""
+
+    __module__ = "graspdens.grasp.parallel"
 
 
 @dataclass
@@ -271,8 +278,11 @@ class ProcessWorkers:
         if c is None:
             return                     # died between chunks: _assign replaces it
         if c.attempt == 0:             # once more, streamed, on a fresh worker
-            todo.appendleft(Chunk(w.next, c.stop, 1, how if w.ready else how + " while starting",
-                                  c.first_start))
+            how = how if w.ready else how + " while starting"
+            warnings.warn(f"a grasp-trial worker process died ({how}) holding poses "
+                          f"{c.start}..{c.stop - 1}; retrying them on a fresh worker",
+                          WorkerDiedWarning, stacklevel=2)
+            todo.appendleft(Chunk(w.next, c.stop, 1, how, c.first_start))
             return
         if not w.ready:                # two deaths before any trial ran: start-up is broken
             raise WorkerCrashError(

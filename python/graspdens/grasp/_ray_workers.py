@@ -9,8 +9,9 @@ from __future__ import annotations
 
 import collections
 import os
+import warnings
 
-from ._process_workers import Chunk, WorkerCrashError
+from ._process_workers import Chunk, WorkerCrashError, WorkerDiedWarning
 from ._worker import CRASH_AT_ENV, CRASH_ONCE_ENV, SINGLE_THREAD_ENV
 
 _IN_FLIGHT = 2
@@ -101,6 +102,9 @@ class RayActors:
                             f"running them died twice, the second time on a fresh actor "
                             f"({type(exc).__name__}). A pose in this range crashes the "
                             f"simulator; leave it out or report it.") from exc
+                    warnings.warn(f"a Ray trial actor died ({type(exc).__name__}) holding poses "
+                                  f"{c.start}..{c.stop - 1}; retrying them on a fresh actor",
+                                  WorkerDiedWarning, stacklevel=2)
                     todo.appendleft(Chunk(c.start, c.stop, 1, type(exc).__name__, c.start))
                     continue
                 yield c.start, res

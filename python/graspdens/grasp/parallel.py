@@ -22,12 +22,12 @@ from collections.abc import Iterator
 
 import numpy as np
 
-from ._process_workers import ProcessWorkers, WorkerCrashError
+from ._process_workers import ProcessWorkers, WorkerCrashError, WorkerDiedWarning
 from ._worker import SINGLE_THREAD_ENV
 from .simulator import validate_poses
 
-__all__ = ["TrialPool", "iter_trials", "run_trials", "WorkerCrashError", "EXECUTORS",
-           "SINGLE_THREAD_ENV"]
+__all__ = ["TrialPool", "iter_trials", "run_trials", "WorkerCrashError", "WorkerDiedWarning",
+           "EXECUTORS", "SINGLE_THREAD_ENV"]
 
 EXECUTORS = ("process", "ray")
 #: Largest default chunk: a retried chunk costs at most this many trials (~1 s of work).
@@ -43,6 +43,14 @@ def _check_options(workers, executor, chunksize) -> None:
     if chunksize is not None and (isinstance(chunksize, bool)
                                   or not isinstance(chunksize, (int, np.integer)) or chunksize < 1):
         raise ValueError(f"chunksize must be a positive int or None, got {chunksize!r}")
+
+
+def _cpu_count() -> int:
+    """CPUs this process may run on (the affinity mask where the OS has one)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:
+        return os.cpu_count() or 1
 
 
 def _chunks(n: int, workers: int, chunksize: int | None) -> list[tuple[int, int]]:
@@ -78,6 +86,40 @@ class _InProcess:
     kill = close
 
 
+class _Iteration:
+    """The iterator :meth:`TrialPool.imap` returns; it refuses to go on once abandoned.
+
+    A pool serves one iteration at a time, and a new call abandons the previous one (whose
+    consumer may have died with an exception while its frame is kept alive, e.g. by a
+    notebook's traceback). Iterating an abandoned one raises rather than silently ending.
+    """
+
+    def __init__(self, gen):
+        self._gen = gen
+        self._abandoned = False
+
+    def __iter__(self) -> _Iteration:
+        return self
+
+    def __next__(self) -> tuple[int, list]:
+        if self._abandoned:
+            raise RuntimeError("this TrialPool.imap iteration was abandoned: a later call on "
+                               "the same pool stopped it (a pool serves one call at a time)")
+        return next(self._gen)
+
+    def close(self) -> None:
+        """Stop early: the workers still busy with this iteration's chunks are stopped."""
+        self._gen.close()
+
+    def abandon(self) -> None:
+        try:
+            self._gen.close()
+        except ValueError as exc:      # "generator already executing": another thread has it
+            raise RuntimeError("a TrialPool serves one call at a time; it is being iterated in "
+                               "another thread") from exc
+        self._abandoned = True
+
+
 class TrialPool:
     """Workers holding ``sim`` for many calls: start-up is paid once, not once per round.
 
@@ -106,12 +148,12 @@ class TrialPool:
         self.sim = sim
         self.executor = executor
         self.chunksize = None if chunksize is None else int(chunksize)
-        self._running = False
+        self._current: _Iteration | None = None
         if executor == "ray":
             from ._ray_workers import RayActors
             self._backend = RayActors(sim, workers)
         else:
-            size = int(workers or os.cpu_count() or 1)
+            size = int(workers or _cpu_count())
             self._backend = _InProcess(sim) if size == 1 else ProcessWorkers(sim, size)
         self._closed = False
 
@@ -133,7 +175,9 @@ class TrialPool:
         every pose of ``poses`` (``(n, 7)``, checked as by ``GraspSimulator.trials``) is
         yielded exactly once, in chunks of varying length. ``progress`` shows a tqdm bar with
         the success rate of the trials finished so far. Stopping the iteration early (break,
-        an exception, Ctrl-C) stops the workers still busy; the pool stays usable.
+        an exception, Ctrl-C, ``close()`` on the iterator) stops the workers still busy; the
+        pool stays usable. A pool serves one iteration at a time: calling ``imap`` or ``map``
+        again abandons an unfinished one (iterating it further raises ``RuntimeError``).
         """
         return self._imap(validate_poses(poses), progress, desc)
 
@@ -147,20 +191,18 @@ class TrialPool:
             out[start:start + len(res)] = res
         return out
 
-    def _imap(self, poses: np.ndarray, progress: bool, desc: str | None):
+    def _imap(self, poses: np.ndarray, progress: bool, desc: str | None) -> _Iteration:
         if self._closed:
             raise RuntimeError("this TrialPool is closed")
-        return self._iterate(poses, progress, desc or self._describe())
+        if self._current is not None:
+            self._current.abandon()    # one iteration at a time: stop the previous one
+        self._current = _Iteration(self._iterate(poses, progress, desc or self._describe()))
+        return self._current
 
     def _iterate(self, poses, progress, desc):
-        if self._running:
-            raise RuntimeError("TrialPool.imap: a previous iteration of this pool is still "
-                               "running; finish it or close() it first (a pool serves one "
-                               "call at a time)")
         n = len(poses)
         if n == 0:
             return
-        self._running = True
         chunks = self._backend.run(poses, _chunks(n, self.workers, self.chunksize))
         succeeded = seen = 0
         try:
@@ -173,7 +215,6 @@ class TrialPool:
                     yield start, res
         finally:
             chunks.close()             # stops the workers still busy if we stopped early
-            self._running = False
 
     def _describe(self) -> str:
         name = getattr(getattr(self.sim, "object", None), "name", "?")
@@ -222,7 +263,7 @@ def _useful_workers(n: int, workers, executor, chunksize):
     """No more local processes than there are chunks to give them."""
     if executor != "process":
         return workers
-    size = int(workers or os.cpu_count() or 1)
+    size = int(workers or _cpu_count())
     return max(1, min(size, len(_chunks(n, size, chunksize))))
 
 
