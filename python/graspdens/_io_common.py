@@ -162,7 +162,7 @@ def finish_cloud(path: Path, xyz: np.ndarray, normals, colors, units: str | None
             warnings.warn(
                 f"{path}: no units given, assumed metres, but the cloud spans {diag:.4g} m; "
                 f"if the file is in millimetres pass units='mm' (or units='m' to silence this)",
-                UnitsWarning, stacklevel=4)
+                UnitsWarning, stacklevel=3)
     return PointCloud(np.ascontiguousarray(xyz), normals, colors, dropped, name, assumed)
 
 
