@@ -191,6 +191,14 @@ def test_pose_that_kills_every_worker_is_named(mug, poses, monkeypatch):
                                                                         progress=False)]
 
 
+@pytest.mark.filterwarnings("ignore::graspdens.grasp.parallel.WorkerDiedWarning")
+def test_workers_that_cannot_start_fail_fast(mug, poses, monkeypatch):
+    monkeypatch.setenv("PYTHONHOME", "/nonexistent")   # the worker interpreter cannot boot
+    with TrialPool(mug, workers=2) as pool:
+        with pytest.raises(WorkerCrashError, match="fail to start.*while starting"):
+            pool.map(poses[:10], progress=False)
+
+
 @linux_only
 @pytest.mark.filterwarnings("ignore::graspdens.grasp.parallel.WorkerDiedWarning")
 def test_worker_killed_from_outside(mug, poses, serial):
