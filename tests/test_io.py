@@ -475,12 +475,34 @@ def test_lzf_decodes_with_memory_proportional_to_the_output():
     assert peak < len(data) + 2 * len(comp) + 1_000_000, peak
 
 
+def _zero_run_stream(size: int) -> bytes:
+    """LZF stream of ``size`` zero bytes: a 1-byte literal, then 264-byte offset-1 runs."""
+    k, rem = divmod(size - 1, 264)
+    tail = b"" if rem == 0 else (bytes([rem - 1]) + bytes(rem) if rem < 9 else bytes([7 << 5, rem - 9, 0]))
+    return bytes([0, 0]) + bytes([7 << 5, 255, 0]) * k + tail
+
+
 def test_pcd_binary_compressed_huge_claims_refused_before_allocating(tmp_path):
+    """Before: a valid 1 MB file declaring 8 M points took 38 s and 3 GB."""
+    import tracemalloc
+    n = 250_000          # small: tracemalloc slows the per-token loop ~50x
+    usize = 12 * n
+    stream = _zero_run_stream(usize)
+    for size in (1, 2, 9, 10, 264, 265, 1000, 1001):   # the stream builder, checked by the reference
+        assert lzf_decompress_reference(_zero_run_stream(size), size) == bytes(size)
+    head = _pcd_header(["x", "y", "z"], [4, 4, 4], ["F", "F", "F"], [1, 1, 1], n, 1, "binary_compressed")
     path = tmp_path / "c.pcd"
-    # A valid file of 400 k points (4.8 MB) from 55 kB of stream: read, every point kept.
-    path.write_bytes(_compressed_pcd(400_000))
-    pc = gio.read_pcd(path, units="m")
-    assert len(pc) == 400_000 and not pc.points.any()
+    path.write_bytes(head + struct.pack("<II", len(stream), usize) + stream)   # 34 kB file
+    tracemalloc.start()
+    try:
+        pc = gio.read_pcd(path, units="m")
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert len(pc) == n and pc.dropped_nan == 0 and not pc.points.any()
+    # The decoded bytes (1x), the float32 stack (1x) and the float64 result (2x) of the
+    # output size, not the ~31x of the old decoder.
+    assert peak < 5 * usize, peak / usize
     # 8 M points declared on a stream that cannot hold them: refused at the header.
     head = _pcd_header(["x", "y", "z"], [4, 4, 4], ["F", "F", "F"], [1, 1, 1], 8_000_000, 1,
                        "binary_compressed")

@@ -139,22 +139,31 @@ def unit_scale(units: str | None) -> tuple[float, str, bool]:
 # ----------------------------------------------------------------------------- results
 
 def finish_cloud(path: Path, xyz: np.ndarray, normals, colors, units: str | None) -> PointCloud:
-    """Drop invalid points, normalise normals, scale to metres, check the unit assumption."""
-    xyz = np.asarray(xyz, dtype=np.float64).reshape(-1, 3)
+    """Drop invalid points, normalise normals, scale to metres, check the unit assumption.
+
+    Works in place on one float64 copy of the points (no copy per step: a Kinect-sized
+    organised cloud is tens of MB per copy)."""
+    xyz = np.array(xyz, dtype=np.float64, order="C").reshape(-1, 3)
     keep = np.isfinite(xyz).all(axis=1)
     if normals is not None:
-        normals = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
+        normals = np.array(normals, dtype=np.float64, order="C").reshape(-1, 3)
         with np.errstate(over="ignore", invalid="ignore"):
             norm = np.linalg.norm(normals, axis=1)
         keep &= np.isfinite(norm) & (norm > 0)
     dropped = int(keep.size - np.count_nonzero(keep))
-    xyz = xyz[keep]
+    if dropped:
+        xyz = xyz[keep]
+        if normals is not None:
+            normals, norm = normals[keep], norm[keep]
+        if colors is not None:
+            colors = colors[keep]
     if normals is not None:
-        normals = normals[keep] / norm[keep, None]
+        normals /= norm[:, None]
     if colors is not None:
-        colors = np.ascontiguousarray(colors[keep], dtype=np.uint8)
+        colors = np.ascontiguousarray(colors, dtype=np.uint8)
     scale, name, assumed = unit_scale(units)
-    xyz = xyz * scale
+    if scale != 1.0:
+        xyz *= scale
     if assumed and len(xyz):
         with np.errstate(over="ignore", invalid="ignore"):
             diag = float(np.linalg.norm(xyz.max(axis=0) - xyz.min(axis=0)))
@@ -163,7 +172,7 @@ def finish_cloud(path: Path, xyz: np.ndarray, normals, colors, units: str | None
                 f"{path}: no units given, assumed metres, but the cloud spans {diag:.4g} m; "
                 f"if the file is in millimetres pass units='mm' (or units='m' to silence this)",
                 UnitsWarning, stacklevel=3)
-    return PointCloud(np.ascontiguousarray(xyz), normals, colors, dropped, name, assumed)
+    return PointCloud(xyz, normals, colors, dropped, name, assumed)
 
 
 def colors_from_columns(cols: dict[str, np.ndarray], names: tuple[str, str, str]) -> np.ndarray | None:
