@@ -190,7 +190,7 @@ def read_pcd(path, *, units: str | None = None) -> PointCloud:
     col: dict[str, np.ndarray] = {}
     for f, a in zip(hdr["fields"], columns):
         if f in ("rgb", "rgba"):
-            col[f] = a.view(np.uint32) if a.dtype.itemsize == 4 else a
+            col[f] = a.view(np.uint32)   # SIZE 4 (checked): the bits of F4/U4/I4
         elif f in _USED_FIELDS:
             col[f] = a
     missing = [c for c in "xyz" if c not in col]
