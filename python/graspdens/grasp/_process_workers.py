@@ -203,9 +203,6 @@ class ProcessWorkers:
     def close(self) -> None:
         _stop(self._workers, _EXIT_GRACE)
 
-    def kill(self) -> None:
-        _stop(self._workers, 0.0)
-
     def _spawn(self) -> _Worker:
         w = _Worker(self._argv, self._env, self._sim_frame, self._events)
         self._workers.append(w)
@@ -223,7 +220,7 @@ class ProcessWorkers:
         try:
             while True:
                 self._assign(todo, poses)
-                if not todo and not any(w.chunk for w in self._workers):
+                if not todo and all(w.chunk is None for w in self._workers):
                     return
                 w, msg = self._next_event()
                 if w.retired:

@@ -70,8 +70,6 @@ class RayActors:
                 pass
         self._actors = []
 
-    kill = close
-
     def run(self, poses, chunks):
         """Yield ``(first_index, results)`` in completion order for ``chunks`` of ``poses``."""
         ray = self._ray

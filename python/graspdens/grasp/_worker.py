@@ -138,7 +138,8 @@ def _protocol_streams():
     devnull = os.open(os.devnull, os.O_RDONLY)
     os.dup2(devnull, 0)
     os.close(devnull)
-    sys.stdout.flush()
+    if sys.stdout is not None:
+        sys.stdout.flush()
     os.dup2(2, 1)
     return os.fdopen(fd_in, "rb"), os.fdopen(fd_out, "wb")
 

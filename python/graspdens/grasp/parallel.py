@@ -18,6 +18,7 @@ worker; a worker whose parent dies sees its input pipe close and exits. See docs
 from __future__ import annotations
 
 import os
+import weakref
 from collections.abc import Iterator
 
 import numpy as np
@@ -83,8 +84,6 @@ class _InProcess:
     def close(self) -> None:
         pass
 
-    kill = close
-
 
 class _Iteration:
     """The iterator :meth:`TrialPool.imap` returns; it refuses to go on once abandoned.
@@ -148,7 +147,7 @@ class TrialPool:
         self.sim = sim
         self.executor = executor
         self.chunksize = None if chunksize is None else int(chunksize)
-        self._current: _Iteration | None = None
+        self._current: weakref.ref | None = None
         if executor == "ray":
             from ._ray_workers import RayActors
             self._backend = RayActors(sim, workers)
@@ -194,10 +193,17 @@ class TrialPool:
     def _imap(self, poses: np.ndarray, progress: bool, desc: str | None) -> _Iteration:
         if self._closed:
             raise RuntimeError("this TrialPool is closed")
-        if self._current is not None:
-            self._current.abandon()    # one iteration at a time: stop the previous one
-        self._current = _Iteration(self._iterate(poses, progress, desc or self._describe()))
-        return self._current
+        self._abandon_current()        # one iteration at a time: stop the previous one
+        it = _Iteration(self._iterate(poses, progress, desc or self._describe()))
+        # A weak reference: an iteration the caller dropped (break) is closed at once, which
+        # stops its busy workers, instead of living on in the pool.
+        self._current = weakref.ref(it)
+        return it
+
+    def _abandon_current(self) -> None:
+        it = self._current() if self._current is not None else None
+        if it is not None:
+            it.abandon()
 
     def _iterate(self, poses, progress, desc):
         n = len(poses)
@@ -226,6 +232,7 @@ class TrialPool:
     def close(self) -> None:
         """Stop the workers (they exit at once, even mid-chunk) and reap them. Idempotent."""
         if not self._closed:
+            self._abandon_current()
             self._closed = True
             self._backend.close()
 
