@@ -216,9 +216,11 @@ def test_worker_killed_from_outside(mug, poses, serial):
 
 def test_early_break_then_reuse(mug, poses, serial):
     with TrialPool(mug, workers=2, chunksize=5) as pool:
+        before = pool.pids
         for _ in pool.imap(poses, progress=False):
-            break                                        # busy workers are stopped
-        _same(pool.map(poses, progress=False), serial)
+            break                  # both workers hold chunks still: dropping the loop stops them
+        assert pool.pids == [] and not any(_alive(p) for p in before)
+        _same(pool.map(poses, progress=False), serial)      # fresh workers take over
 
 
 # --------------------------------------------------------------------------- no orphans
