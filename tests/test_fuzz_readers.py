@@ -10,6 +10,8 @@ timeout. Case machinery (corpus, mutations, oracle): ``tests/_reader_fuzz.py``.
 
 from __future__ import annotations
 
+import atexit
+import shutil
 import tempfile
 from pathlib import Path
 
@@ -21,6 +23,7 @@ from hypothesis import strategies as st
 import _reader_fuzz as F
 
 _DIR = Path(tempfile.mkdtemp(prefix="graspdens-fuzz-"))
+atexit.register(shutil.rmtree, _DIR, ignore_errors=True)
 SEEDS = F.build_corpus(_DIR)
 READERS = sorted({s.reader for s in SEEDS})
 FUZZ = settings(derandomize=True, deadline=None, database=None,
