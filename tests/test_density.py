@@ -7,6 +7,7 @@ from scipy.special import iv, ive
 
 import graspdens as gd
 from graspdens import _core
+from graspdens.density import MAX_BYTES, MAX_ROWS
 
 
 def random_quats(n, rng):
@@ -299,15 +300,15 @@ ONE = [[0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]]
     (ONE, [0.0], {}, ValueError, "positive finite sum"),
     (ONE, [np.inf], {}, ValueError, "not finite"),
     (ONE, [1.0, 2.0], {}, ValueError, r"weights must have shape \(1,\)"),
-    (ONE, None, {"position_bandwidth": 0.0}, ValueError, "position_bandwidth must be a positive"),
-    (ONE, None, {"position_bandwidth": -1.0}, ValueError, "position_bandwidth must be a positive"),
-    (ONE, None, {"orientation_bandwidth": -0.1}, ValueError, "orientation_bandwidth must be an angle"),
-    (ONE, None, {"orientation_bandwidth": 4.0}, ValueError, "orientation_bandwidth must be an angle"),
-    (ONE, None, {"orientation_bandwidth": np.nan}, ValueError, "orientation_bandwidth must be an angle"),
+    (ONE, None, {"position_bandwidth": 0.0}, ValueError, "position_bandwidth must lie in"),
+    (ONE, None, {"position_bandwidth": -1.0}, ValueError, "position_bandwidth must lie in"),
+    (ONE, None, {"orientation_bandwidth": -0.1}, ValueError, "orientation_bandwidth must lie in"),
+    (ONE, None, {"orientation_bandwidth": 4.0}, ValueError, "orientation_bandwidth must lie in"),
+    (ONE, None, {"orientation_bandwidth": np.nan}, ValueError, "orientation_bandwidth must lie in"),
     (ONE, None, {"kernel": "epanechnikov"}, ValueError, "kernel must be"),
     (ONE, None, {"kernel": 3}, TypeError, "kernel must be a str"),
-    ([["a", "b", "c", "d", "e", "f", "g"]], None, {}, TypeError, "particles must be an array of numbers"),
-    (ONE, None, {"position_bandwidth": "wide"}, TypeError, "position_bandwidth must be a number"),
+    ([["a", "b", "c", "d", "e", "f", "g"]], None, {}, TypeError, "particles must be an array of real numbers"),
+    (ONE, None, {"position_bandwidth": "wide"}, TypeError, "position_bandwidth must be a real number"),
 ])
 def test_bad_input_raises_precise_errors(particles, weights, kw, exc, match):
     args = {"position_bandwidth": 0.01, "orientation_bandwidth": 0.3} | kw
@@ -350,3 +351,102 @@ def test_quaternions_within_tolerance_are_accepted():
     q = np.array([1.0 + 3e-7, 0, 0, 0])
     d = gd.SE3Density([[0, 0, 0, *q]], position_bandwidth=0.01, orientation_bandwidth=0.3)
     np.testing.assert_allclose(np.linalg.norm(d.particles[0, 3:]), 1.0, atol=1e-15)
+
+
+# ---------------------------------------------------------------- limits (issue 11)
+TWO = [[0, 0, 0, 1, 0, 0, 0], [0.05, 0, 0, 0, 1, 0, 0]]
+# n for which n × 7 × 8 wraps a 64-bit size to a small number.
+WRAPPING_COUNT = 2635249153387078803
+
+
+@pytest.mark.parametrize("n", [10**12, 2**61, WRAPPING_COUNT, 2**64 + 5, MAX_ROWS + 1])
+def test_huge_counts_are_refused_before_allocation(n):
+    from graspdens.correlation import cross_correlation, sample_cross_correlation
+
+    d = gd.SE3Density(TWO, position_bandwidth=0.01, orientation_bandwidth=0.3)
+    for call in (lambda: d.sample(n), lambda: d.resample(n),
+                 lambda: sample_cross_correlation(d, d, n),
+                 lambda: d.integrate_product(d, n_samples=n)):
+        with pytest.raises(ValueError, match=f"n(_samples)? = {n} is too large"):
+            call()
+    with pytest.raises(ValueError, match=f"n_samples = {n} is too large"):
+        cross_correlation(d, d, [[0, 0, 0, 1, 0, 0, 0]], n_samples=n)
+
+
+def test_count_limit_by_bytes_names_the_largest_accepted_count():
+    d = gd.SE3Density(TWO, position_bandwidth=0.01, orientation_bandwidth=0.3)
+    largest = MAX_BYTES // 56   # 7 float64 per SE(3) row
+    with pytest.raises(ValueError, match=f"56 bytes per row.*n <= {largest}"):
+        d.sample(largest + 1)
+
+
+@pytest.mark.parametrize("cls,row", [(gd.SE3Density, ONE[0]), (gd.R3S2Density, [0, 0, 0, 0, 0, 1])])
+@pytest.mark.parametrize("bw", [dict(orientation_bandwidth=1.9e-8), dict(orientation_bandwidth=9.9e-5),
+                                dict(orientation_bandwidth=3.2), dict(position_bandwidth=1e-160),
+                                dict(position_bandwidth=0.9e-9), dict(position_bandwidth=1.1e9),
+                                dict(position_bandwidth=1e300)])
+def test_bandwidths_outside_the_exact_range_are_refused(cls, row, bw):
+    args = dict(position_bandwidth=0.01, orientation_bandwidth=0.3) | bw
+    (name, value), = bw.items()
+    with pytest.raises(ValueError, match=rf"{name} must lie in \[.*\] (metres|radians)"):
+        cls([row], **args)
+    d = cls([row], position_bandwidth=0.01, orientation_bandwidth=0.3)
+    with pytest.raises(ValueError, match=f"{name} must lie in"):
+        d.with_bandwidths(**bw)
+
+
+@pytest.mark.parametrize("cls,row", [(gd.SE3Density, ONE[0]), (gd.R3S2Density, [0, 0, 0, 0, 0.6, 0.8])])
+def test_smallest_bandwidths_peak_at_one_and_sample(cls, row):
+    """At the edges of the accepted ranges the kernel still peaks at 1 at its own centre (both
+    evaluation methods) and Wood's sampler terminates with draws within a few bandwidths."""
+    (st, _), (sr, _) = _core.POSITION_BANDWIDTH_RANGE, _core.ORIENTATION_BANDWIDTH_RANGE
+    d = cls([row], position_bandwidth=st, orientation_bandwidth=sr)
+    for method in ("linear", "kdtree"):
+        assert d.evaluate(row, method=method)[0] == pytest.approx(1.0, abs=1e-6)
+    assert np.isfinite(d.evaluate(row, normalized=True)[0])
+    s = d.sample(500, seed=1)
+    assert np.abs(s[:, :3] - np.asarray(row)[:3]).max() < 10 * st
+    cos = np.clip(np.abs(s[:, 3:] @ np.asarray(row)[3:]), 0, 1)
+    angle = np.arccos(cos) * (2 if cls is gd.SE3Density else 1)
+    assert angle.max() < 10 * sr
+
+
+def test_transform_overflowing_positions_is_refused():
+    d = gd.SE3Density([[1.5e308, 0, 0, 1, 0, 0, 0]], position_bandwidth=0.01, orientation_bandwidth=0.3)
+    with pytest.raises(ValueError, match="not finite"):
+        d.transformed([1e308, 0, 0, 1, 0, 0, 0])
+    s = gd.R3S2Density([[0, 1.2e308, 0, 0, 0, 1]], position_bandwidth=0.01, orientation_bandwidth=0.3)
+    with pytest.raises(ValueError, match="not finite"):
+        s.transformed([0, 1e308, 0, 1, 0, 0, 0])
+
+
+@pytest.mark.parametrize("bad", [np.array(TWO, dtype=complex), np.array(TWO).astype(str), [["0"] * 7] * 2,
+                                 np.array(TWO, dtype=object).astype(str).astype(object), "0 0 0 1 0 0 0"])
+def test_non_real_arrays_are_type_errors(bad):
+    with pytest.raises(TypeError, match="particles must be an array of real numbers"):
+        gd.SE3Density(bad, position_bandwidth=0.01, orientation_bandwidth=0.3)
+    d = gd.SE3Density(TWO, position_bandwidth=0.01, orientation_bandwidth=0.3)
+    with pytest.raises(TypeError, match="points must be an array of real numbers"):
+        d.evaluate(bad)
+    with pytest.raises(TypeError, match="weights must be an array of real numbers"):
+        gd.SE3Density(TWO, np.array([1, 1j]), position_bandwidth=0.01, orientation_bandwidth=0.3)
+
+
+def test_real_arrays_of_any_layout_agree_with_float64():
+    p = np.array(TWO)
+    ref = gd.SE3Density(p, position_bandwidth=0.01, orientation_bandwidth=0.3).evaluate(p)
+    for layout in (p.astype(">f8"), np.asfortranarray(p), p.tolist(), np.array(p, dtype=object),
+                   np.repeat(p, 2, axis=0)[::2]):
+        d = gd.SE3Density(layout, position_bandwidth=0.01, orientation_bandwidth=0.3)
+        np.testing.assert_array_equal(d.evaluate(layout), ref)
+
+
+@pytest.mark.parametrize("bw", ["0.01", b"0.01", 0.01 + 0j, True, None, [0.01]])
+def test_non_numeric_bandwidths_are_type_errors(bw):
+    with pytest.raises(TypeError, match="position_bandwidth must be a real number"):
+        gd.SE3Density(TWO, position_bandwidth=bw, orientation_bandwidth=0.3)
+    with pytest.raises(TypeError, match="orientation_bandwidth must be a real number"):
+        gd.R3S2Density([[0, 0, 0, 0, 0, 1]], position_bandwidth=0.01, orientation_bandwidth=bw)
+    # NumPy scalars and 0-d arrays are numbers.
+    d = gd.SE3Density(TWO, position_bandwidth=np.float32(0.01), orientation_bandwidth=np.array(0.3))
+    assert d.position_bandwidth == pytest.approx(0.01)

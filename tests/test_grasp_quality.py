@@ -233,3 +233,58 @@ def test_epa_depth_matches_full_hull():
         assert np.linalg.norm(x) < 1e-9            # origin inside
         ref = float(np.min(-ConvexHull(P).equations[:, -1]))
         assert abs(depth(P, simplex) - ref) <= 1e-9
+
+
+# --------------------------------------------------------------------------- ranges (issue 11)
+
+@pytest.mark.parametrize("mu", [10.000001, 1e8, 1e100, 1e200, np.inf, np.nan, -1e-300])
+def test_friction_outside_its_range_is_refused(mu):
+    from graspdens.grasp.quality import MAX_FRICTION
+
+    with pytest.raises(ValueError, match=rf"friction coefficients must lie in \[0, {MAX_FRICTION:g}\]"):
+        ferrari_canny([[0.05, 0, 0], [-0.05, 0, 0]], [[-1, 0, 0], [1, 0, 0]], friction=mu,
+                      center=np.zeros(3), radius=0.05)
+    with pytest.raises(ValueError, match="friction"):
+        ferrari_canny([[0.05, 0, 0], [-0.05, 0, 0]], [[-1, 0, 0], [1, 0, 0]], friction=[0.3, mu],
+                      center=np.zeros(3), radius=0.05)
+
+
+@pytest.mark.parametrize("edges", [65, 1000, 2**70])
+def test_too_many_cone_edges_are_refused(edges):
+    from graspdens.grasp.quality import MAX_EDGES
+
+    with pytest.raises(ValueError, match=rf"edges must be an integer in \[3, {MAX_EDGES}\]"):
+        ferrari_canny([[0.05, 0, 0]], [[-1, 0, 0]], friction=0.3, center=np.zeros(3), radius=0.05, edges=edges)
+
+
+@pytest.mark.parametrize("bad, exc", [("0.3", TypeError), (0.3 + 0j, TypeError), ([0.3j, 0.3], TypeError)])
+def test_non_real_friction_is_a_type_error(bad, exc):
+    with pytest.raises(exc, match="friction"):
+        ferrari_canny([[0.05, 0, 0], [-0.05, 0, 0]], [[-1, 0, 0], [1, 0, 0]], friction=bad,
+                      center=np.zeros(3), radius=0.05)
+
+
+def test_contacts_far_beyond_the_radius_are_refused():
+    with pytest.raises(ValueError, match="radii from center"):
+        ferrari_canny([[1e300, 0, 0]], [[-1, 0, 0]], friction=0.3, center=np.zeros(3), radius=1e-300)
+
+
+@pytest.mark.parametrize("mu", [0.0, 2.0, 10.0])
+def test_extreme_accepted_friction_and_edges_agree_with_qhull(mu):
+    """At the ends of the accepted ranges (μ up to 10, up to 64 edges) ε is still the exact
+    depth — EPA equals qhull's full hull (compared at 16 edges, where qhull is quick) — and the
+    hull code raises nothing."""
+    from graspdens.grasp.quality import MAX_EDGES, _qhull_depth
+
+    rng = np.random.default_rng(11)
+    for _ in range(3):
+        n = rng.normal(size=(4, 3))
+        n /= np.linalg.norm(n, axis=1, keepdims=True)
+        p = -0.05 * n
+        eps = ferrari_canny(p, n, friction=mu, center=np.zeros(3), radius=0.05, edges=16)
+        if eps > 1e-9:
+            w = contact_wrenches(p, n, friction=mu, center=np.zeros(3), radius=0.05, edges=16)
+            assert eps == pytest.approx(_qhull_depth(w), abs=1e-9)
+        fine = ferrari_canny(p, n, friction=mu, center=np.zeros(3), radius=0.05, edges=MAX_EDGES)
+        # A finer inscribed pyramid only grows the wrench space: ε never drops below the coarse one's.
+        assert np.isfinite(fine) and fine >= eps - 1e-9

@@ -311,3 +311,56 @@ def test_pose_command_writes_json_and_png(shared_data, tmp_path):
     assert len(doc["chain_verification"]) == 10 and doc["verification"] == max(doc["chain_verification"])
     assert not list(tmp_path.glob(".*"))  # no temporary file left behind
     assert main(["pose", str(tmp_path / "missing.ply"), str(nuklei / "spray_view.pcd")]) == 2
+
+
+# ---------------------------------------------------------------- settings and sizes (issue 11)
+
+def _plane_model(n=40, seed=0):
+    rng = np.random.default_rng(seed)
+    pts = np.c_[rng.uniform(-0.05, 0.05, (n, 2)), np.zeros(n)]
+    return gd.R3S2Density(np.c_[pts, np.tile([0.0, 0.0, 1.0], (n, 1))], position_bandwidth=0.005,
+                          orientation_bandwidth=0.3)
+
+
+def test_a_model_too_small_for_a_pose_says_so():
+    scene = _plane_model()
+    one = gd.R3S2Density([[0, 0, 0, 0, 0, 1]], position_bandwidth=0.01, orientation_bandwidth=0.3)
+    for method in ("fast", "reference"):
+        with pytest.raises(ValueError, match="the model has 1 particle: pose estimation needs at least 2"):
+            estimate_pose(one, scene, method=method)
+    with pytest.raises(ValueError, match="the scene has 1 particle"):
+        estimate_pose(scene, one)
+    stacked = gd.R3S2Density([[0, 0, 0, 0, 0, 1]] * 3, position_bandwidth=0.01, orientation_bandwidth=0.3)
+    with pytest.raises(ValueError, match="all lie at one point") as e:
+        estimate_pose(stacked, scene)
+    assert "local_position" not in str(e.value)
+
+
+@pytest.mark.parametrize("setting, value, exc, match", [
+    ("refine_steps", -1, ValueError, r"refine_steps must be an integer in \[0, 10000000\], got -1"),
+    ("chains", 10**12, ValueError, r"chains must be an integer in \[1, 1024\]"),
+    ("chains", 0, ValueError, r"chains must be an integer in \[1, 1024\]"),
+    ("chains", 2**64, ValueError, "chains must be an integer"),
+    ("steps", 2.5, TypeError, "steps must be an int"),
+    ("steps", True, TypeError, "steps must be an int"),
+    ("model_points", "10", TypeError, "model_points must be an int"),
+    ("icp_iterations", 10**5, ValueError, r"icp_iterations must be an integer in \[0, 10000\]"),
+    ("anchors", -5, ValueError, "anchors must be an integer"),
+    ("saturation", "0.5", TypeError, "saturation must be a real number"),
+    ("temperature", (1.0,), TypeError, "temperature must be a pair"),
+    ("temperature", ("a", 1.0), TypeError, "temperature must be a real number"),
+    ("verify", 1, TypeError, "verify must be a bool"),
+    ("proposals", 3, TypeError, "proposals must be a str"),
+])
+def test_pose_settings_are_validated_with_precise_messages(setting, value, exc, match):
+    m = _plane_model()
+    with pytest.raises(exc, match=match):
+        estimate_pose(m, m, **{setting: value})
+
+
+def test_pose_count_limits_match_the_core():
+    from graspdens.pose import COUNT_LIMITS
+
+    assert COUNT_LIMITS["chains"] == (1, 1024)
+    assert set(COUNT_LIMITS) == {"chains", "steps", "model_points", "screen_points", "refine_steps", "anchors",
+                                 "pool_size", "icp_iterations"}

@@ -188,7 +188,7 @@ def test_feature_edges_of_open_and_smooth_meshes():
 @pytest.mark.parametrize("call, err, match", [
     (lambda: visual.estimate_normals(np.zeros((10, 2))), ValueError, r"shape \(n, 3\)"),
     (lambda: visual.estimate_normals([[0, 0, np.nan]] * 5), ValueError, "NaN"),
-    (lambda: visual.estimate_normals(np.eye(3), k=2), ValueError, "k must be >= 3"),
+    (lambda: visual.estimate_normals(np.eye(3), k=2), ValueError, r"k must be an integer in \[3, "),
     (lambda: visual.estimate_normals(np.eye(3), k=4), ValueError, "at least 4 points"),
     (lambda: visual.estimate_normals(np.eye(3), k=3.0), TypeError, "k must be an int"),
     (lambda: visual.estimate_normals("cloud.pcd"), TypeError, "path"),
@@ -210,3 +210,36 @@ def test_feature_edges_of_open_and_smooth_meshes():
 def test_bad_input(call, err, match):
     with pytest.raises(err, match=match):
         call()
+
+
+# ---------------------------------------------------------------- hostile inputs (issue 11)
+
+def _grid(n=10):
+    x, y = np.meshgrid(np.linspace(0, 0.1, n), np.linspace(0, 0.1, n))
+    return np.c_[x.ravel(), y.ravel(), np.zeros(n * n)]
+
+
+@pytest.mark.parametrize("bad", [_grid().astype(complex), _grid().astype(str), _grid().astype(object).astype(str)])
+def test_non_real_points_are_type_errors(bad):
+    with pytest.raises(TypeError, match="must be an array of real numbers"):
+        visual.surface_model(bad)
+    with pytest.raises(TypeError, match="must be an array of real numbers"):
+        visual.estimate_normals(bad)
+
+
+def test_too_small_a_spacing_or_voxel_is_refused_before_allocating():
+    seg = np.array([[[0, 0, 0], [1.0, 0, 0]]])
+    with pytest.raises(ValueError, match=r"spacing = 1e-12 m would place 1e\+12 particles"):
+        visual.segment_model(seg, spacing=1e-12)
+    box = trimesh.creation.box((0.1, 0.1, 0.1))
+    with pytest.raises(ValueError, match="use a larger voxel"):
+        visual.mesh_surface_model(box, voxel=1e-7)
+    with pytest.raises(ValueError, match=r"iterations must be an integer in \[1, 1000000\]"):
+        visual.segment_plane(_grid(), 0.01, iterations=10**12)
+
+
+def test_a_model_bandwidth_outside_the_exact_range_is_refused():
+    with pytest.raises(ValueError, match=r"orientation_bandwidth must lie in \["):
+        visual.surface_model(_grid(), voxel=0.02, orientation_bandwidth=1e-9)
+    with pytest.raises(TypeError, match="position_bandwidth must be a real number"):
+        visual.surface_model(_grid(), voxel=0.02, position_bandwidth="0.01")

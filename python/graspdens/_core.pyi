@@ -5,6 +5,14 @@ from numpy.typing import NDArray
 __version__: str
 DEFAULT_CUTOFF: float
 AUTO_TREE_MIN_PARTICLES: int
+# Limits (graspdens_core::limits, graspdens_core::pose); every violation raises ValueError.
+MAX_ROWS: int
+MAX_BYTES: int
+POSITION_BANDWIDTH_RANGE: tuple[float, float]
+ORIENTATION_BANDWIDTH_RANGE: tuple[float, float]
+APPEARANCE_BANDWIDTH_RANGE: tuple[float, float]
+POSE_COUNT_LIMITS: dict[str, tuple[int, int]]
+MIN_MODEL_PARTICLES: int
 
 class _DensityCore:
     def __init__(self, particles: NDArray[np.float64], weights: NDArray[np.float64] | None,

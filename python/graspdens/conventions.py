@@ -11,8 +11,14 @@
 * Rotation distance ``d(q, q') = 2 arccos |q·q'|`` (Eq. 2.1).
 * Particle arrays: ``(n, 7)`` ``[x y z qw qx qy qz]`` for SE(3), ``(n, 6)`` ``[x y z nx ny nz]``
   for R³×S² (axial: ``n ≡ −n``); weights ``(n,)``; all ``float64``.
+* Inputs: any array-like of real numbers (lists, any float or int dtype, any byte order or
+  memory layout) is converted to ``float64``; complex numbers, strings and other objects are
+  refused with ``TypeError`` (:func:`real_array`, :func:`real_scalar`) rather than cast — a
+  complex array would lose its imaginary part, a string ``'0.01'`` would pass for a number.
 """
 from __future__ import annotations
+
+import numbers
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -30,6 +36,8 @@ __all__ = [
     "quat_from_scipy",
     "quat_multiply",
     "quat_to_scipy",
+    "real_array",
+    "real_scalar",
     "rotation_distance",
     "transform_points",
 ]
@@ -38,11 +46,50 @@ IDENTITY_POSE = np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
 _UNIT_TOL = 1e-6
 
 
-def _floats(a: ArrayLike, name: str) -> NDArray[np.float64]:
+# dtype kinds that are not real numbers, and what to call them in a message.
+_NOT_REAL = {"c": "complex numbers", "U": "strings", "S": "bytes", "V": "structured records",
+             "M": "datetimes", "m": "timedeltas"}
+
+
+def real_array(a: ArrayLike, name: str) -> NDArray[np.float64]:
+    """``a`` as a ``float64`` array (no copy when it already is one); ``TypeError`` naming ``name``
+    when it holds anything but real numbers (complex, strings, bytes, other objects, ragged
+    nesting)."""
+    if isinstance(a, (str, bytes)):
+        raise TypeError(f"{name} must be an array of real numbers, got a {type(a).__name__}")
     try:
-        arr = np.asarray(a, dtype=np.float64)
+        raw = np.asarray(a)
     except (TypeError, ValueError) as e:
-        raise TypeError(f"{name} must be an array of numbers: {e}") from None
+        raise TypeError(f"{name} must be an array of real numbers: {e}") from None
+    kind = raw.dtype.kind
+    if kind in _NOT_REAL:
+        raise TypeError(f"{name} must be an array of real numbers, got {_NOT_REAL[kind]} (dtype {raw.dtype})")
+    if kind == "O":
+        for x in raw.flat:
+            if isinstance(x, bool) or not isinstance(x, (numbers.Real, np.bool_)):
+                raise TypeError(f"{name} must be an array of real numbers, got an element {x!r} "
+                                f"of type {type(x).__name__}")
+    try:
+        return np.asarray(raw, dtype=np.float64)
+    except (TypeError, ValueError, OverflowError) as e:
+        raise TypeError(f"{name} must be an array of real numbers: {e}") from None
+
+
+def real_scalar(x: object, name: str) -> float:
+    """``x`` as a ``float``; ``TypeError`` unless it is a real number (an int, a float, a NumPy
+    real scalar or 0-d array) — not a bool, a string or a complex number."""
+    if isinstance(x, np.ndarray) and x.ndim == 0 and x.dtype.kind in "iuf":
+        x = x[()]
+    if isinstance(x, (bool, np.bool_)) or not isinstance(x, numbers.Real):
+        raise TypeError(f"{name} must be a real number, got {type(x).__name__} {x!r}"[:200])
+    try:
+        return float(x)
+    except OverflowError:
+        raise ValueError(f"{name} = {x} does not fit a float") from None
+
+
+def _floats(a: ArrayLike, name: str) -> NDArray[np.float64]:
+    arr = real_array(a, name)
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"{name} contains NaN or infinite values")
     return arr

@@ -19,6 +19,12 @@ RGB units). A query with colours ``c'`` then sees each kernel multiplied by
 have no order), an unnormalised factor ≤ 1: the density is unchanged where colours agree.
 Pose scores and cross-correlations use it when both densities carry colours; see
 ``docs/vision.md``.
+
+Limits (``docs/densities.md``): bandwidths must lie where the kernel's arithmetic is exact —
+σ_t in [1e-9, 1e9] m, σ_r in [1e-4, π] rad, σ_c in [1e-9, 1e9]; counts (``sample``,
+``resample``, ``n_samples``) at most :data:`MAX_ROWS` rows and :data:`MAX_BYTES` bytes per call.
+Anything else is a ``ValueError`` naming the value and the limit, checked before any memory is
+allocated; non-numbers (strings, complex) are a ``TypeError``.
 """
 from __future__ import annotations
 
@@ -32,9 +38,15 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from . import _core
-from .conventions import as_pose
+from .conventions import as_pose, real_array, real_scalar
 
-__all__ = ["DEFAULT_APPEARANCE_BANDWIDTH", "SE3Density", "R3S2Density", "load_density"]
+__all__ = ["DEFAULT_APPEARANCE_BANDWIDTH", "MAX_BYTES", "MAX_ROWS", "SE3Density", "R3S2Density", "load_density"]
+
+#: Most rows one call may produce (``sample``, ``resample``, Monte Carlo draws): 2³¹.
+MAX_ROWS: int = _core.MAX_ROWS
+#: Most bytes the rows of one call may occupy (8 GiB); the limit on ``n`` is this over the bytes
+#: per row, which the error message states.
+MAX_BYTES: int = _core.MAX_BYTES
 
 #: Default appearance bandwidth σ_c, RGB units in [0, 1] (why 0.1: docs/vision.md).
 DEFAULT_APPEARANCE_BANDWIDTH = 0.1
@@ -54,19 +66,21 @@ def _seed(seed: int | None) -> int:
 
 
 def _count(n: int, name: str = "n") -> int:
+    """A row count in ``[0, MAX_ROWS]`` (the core then checks the bytes it needs)."""
     if isinstance(n, (bool, np.bool_)) or not isinstance(n, (int, np.integer)):
         raise TypeError(f"{name} must be an int, got {type(n).__name__}")
     if n < 0:
         raise ValueError(f"{name} must be >= 0, got {n}")
+    if n > MAX_ROWS:
+        raise ValueError(f"{name} = {n} is too large: at most MAX_ROWS = {MAX_ROWS} rows (and "
+                         f"MAX_BYTES = {MAX_BYTES} bytes) per call")
     return int(n)
 
 
 def as_rows(a: ArrayLike, cols: int, name: str) -> NDArray[np.float64]:
-    """``a`` as a C-contiguous float64 ``(n, cols)`` array (a single row may be given as ``(cols,)``)."""
-    try:
-        arr = np.asarray(a, dtype=np.float64)
-    except (TypeError, ValueError) as e:
-        raise TypeError(f"{name} must be an array of numbers: {e}") from None
+    """``a`` as a C-contiguous float64 ``(n, cols)`` array (a single row may be given as ``(cols,)``);
+    ``TypeError`` for anything but real numbers (:func:`graspdens.conventions.real_array`)."""
+    arr = real_array(a, name)
     if arr.ndim == 1 and arr.shape[0] == cols:
         arr = arr[None, :]
     if arr.ndim != 2 or arr.shape[1] != cols:
@@ -78,10 +92,7 @@ def _appearance_arg(a: ArrayLike, n: int) -> NDArray[np.float64]:
     """Colour pairs as a C-contiguous float64 ``(n, 3)`` or ``(n, 6)`` array (values checked in Rust)."""
     if isinstance(a, (str, bytes)):
         raise TypeError("appearance must be an array of RGB colours, got a string")
-    try:
-        arr = np.asarray(a, dtype=np.float64)
-    except (TypeError, ValueError) as e:
-        raise TypeError(f"appearance must be an array of numbers: {e}") from None
+    arr = real_array(a, "appearance")
     if arr.ndim != 2 or arr.shape[1] not in (3, 6):
         raise ValueError(f"appearance must have shape ({n}, 3) (one RGB colour per particle) or "
                          f"({n}, 6) (the colours of both sides of an edge), got {arr.shape}")
@@ -100,18 +111,21 @@ def _appearance_bandwidth(x: float | None) -> float:
     if x is None:
         return DEFAULT_APPEARANCE_BANDWIDTH
     x = _bandwidth(x, "appearance_bandwidth")
-    if not (x > 0 and np.isfinite(x)):
-        raise ValueError(f"appearance_bandwidth must be a positive finite number (RGB units in [0, 1]), got {x}")
+    lo, hi = _core.APPEARANCE_BANDWIDTH_RANGE
+    if not lo <= x <= hi:
+        raise ValueError(f"appearance_bandwidth must lie in [{lo:g}, {hi:g}] RGB units (colours in [0, 1]), got {x}")
     return x
 
 
 def _bandwidth(x: float, name: str) -> float:
-    if isinstance(x, (bool, np.bool_)):
-        raise TypeError(f"{name} must be a number, got bool")
-    try:
-        return float(x)
-    except (TypeError, ValueError):
-        raise TypeError(f"{name} must be a number, got {type(x).__name__}") from None
+    """A real number (ranges are checked by the core, which names them)."""
+    return real_scalar(x, name)
+
+
+def _kernel_name(kernel: object) -> str:
+    if not isinstance(kernel, str):
+        raise TypeError(f"kernel must be a str, got {type(kernel).__name__}")
+    return kernel
 
 
 class _Density:
@@ -137,10 +151,7 @@ class _Density:
         rows = as_rows(particles, self._cols, "particles")
         w = None
         if weights is not None:
-            try:
-                w = np.ascontiguousarray(np.asarray(weights, dtype=np.float64))
-            except (TypeError, ValueError) as e:
-                raise TypeError(f"weights must be an array of numbers: {e}") from None
+            w = np.ascontiguousarray(real_array(weights, "weights"))
             if w.shape != (rows.shape[0],):
                 raise ValueError(f"weights must have shape ({rows.shape[0]},), got {w.shape}")
         if not isinstance(kernel, str):
@@ -264,7 +275,7 @@ class _Density:
         return self._wrap(self._impl.with_kernel(
             _bandwidth(self.position_bandwidth if position_bandwidth is None else position_bandwidth, "position_bandwidth"),
             _bandwidth(self.orientation_bandwidth if orientation_bandwidth is None else orientation_bandwidth, "orientation_bandwidth"),
-            self.kernel if kernel is None else str(kernel),
+            self.kernel if kernel is None else _kernel_name(kernel),
             _bandwidth(self.cutoff if cutoff is None else cutoff, "cutoff"),
         ))
 

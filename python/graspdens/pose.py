@@ -16,7 +16,10 @@ MCMC with parallel chains in the Rust core. Two presets:
   verification (``verify=False`` skips it). ``docs/vision.md`` explains each stage and why.
 
 Every preset value can be overridden by keyword (``steps=``, ``model_points=``, …). Results are
-identical for a seed whatever the number of threads.
+identical for a seed whatever the number of threads. Integer settings must lie in the ranges of
+:data:`COUNT_LIMITS` (e.g. ``chains`` in [1, 1024], ``steps`` in [1, 10⁷]): a mistyped count is
+refused at once rather than left to run for days or to exhaust memory. Models need at least
+:data:`MIN_MODEL_PARTICLES` particles at distinct positions.
 """
 from __future__ import annotations
 
@@ -27,14 +30,57 @@ import numpy as np
 from numpy.typing import NDArray
 
 from . import _core
+from .conventions import real_scalar, real_array
 from .density import R3S2Density, _seed, as_rows
 
-__all__ = ["PoseEstimate", "Recognition", "estimate_pose", "point_pair_hypotheses", "pose_scores", "pose_verification",
+__all__ = ["COUNT_LIMITS", "MIN_MODEL_PARTICLES", "PoseEstimate", "Recognition", "estimate_pose", "point_pair_hypotheses", "pose_scores", "pose_verification",
            "recognize"]
 
 _OVERRIDES = {"steps", "model_points", "screen_points", "independent_fraction", "temperature", "anneal_fraction",
               "local_position", "local_orientation", "proposals", "refine_steps", "saturation", "anchors", "pool_size", "viewpoint", "free_space_weight", "icp_iterations",
               "verify"}
+
+#: Inclusive ``(min, max)`` of each integer setting of :func:`estimate_pose` (from the core).
+COUNT_LIMITS: dict[str, tuple[int, int]] = dict(_core.POSE_COUNT_LIMITS)
+#: Fewest particles a model (or scene) of a pose search may have.
+MIN_MODEL_PARTICLES: int = _core.MIN_MODEL_PARTICLES
+_REAL_SETTINGS = {"independent_fraction", "anneal_fraction", "saturation", "free_space_weight"}
+_PAIR_SETTINGS = {"temperature", "local_position", "local_orientation"}
+
+
+def _checked_settings(kw: dict) -> dict:
+    """Type- and range-check the keyword settings in Python, so that every mistake is a precise
+    ``TypeError``/``ValueError`` (never an integer-conversion error from the bindings)."""
+    out = dict(kw)
+    for name, v in kw.items():
+        if v is None:
+            continue
+        if name in COUNT_LIMITS:
+            lo, hi = COUNT_LIMITS[name]
+            if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer)):
+                raise TypeError(f"{name} must be an int, got {type(v).__name__} {v!r}"[:200])
+            if not lo <= v <= hi:
+                raise ValueError(f"{name} must be an integer in [{lo}, {hi}], got {v}")
+            out[name] = int(v)
+        elif name in _REAL_SETTINGS:
+            out[name] = real_scalar(v, name)
+        elif name in _PAIR_SETTINGS:
+            if isinstance(v, (str, bytes)) or np.ndim(v) != 1 or len(v) != 2:
+                raise TypeError(f"{name} must be a pair (start, end) of numbers, got {v!r}"[:200])
+            out[name] = tuple(real_scalar(x, name) for x in v)
+        elif name == "proposals" and not isinstance(v, str):
+            raise TypeError(f"proposals must be a str, got {type(v).__name__}")
+        elif name == "verify":
+            if not isinstance(v, (bool, np.bool_)):
+                raise TypeError(f"verify must be a bool, got {type(v).__name__}")
+            out[name] = bool(v)
+    return out
+
+
+def _check_size(d: R3S2Density, name: str) -> None:
+    if len(d) < MIN_MODEL_PARTICLES:
+        raise ValueError(f"the {name} has {len(d)} particle{'s' if len(d) != 1 else ''}: pose "
+                         f"estimation needs at least {MIN_MODEL_PARTICLES}")
 
 
 @dataclass(frozen=True)
@@ -89,15 +135,16 @@ def estimate_pose(model: R3S2Density, scene: R3S2Density, *, chains: int = 8, se
     unknown = set(overrides) - _OVERRIDES
     if unknown:
         raise TypeError(f"estimate_pose got unknown settings {sorted(unknown)}; known: {sorted(_OVERRIDES)}")
-    if isinstance(chains, bool) or not isinstance(chains, (int, np.integer)) or chains < 1:
-        raise ValueError(f"chains must be an int >= 1, got {chains!r}")
-    if method not in ("fast", "reference"):
+    if not isinstance(method, str) or method not in ("fast", "reference"):
         raise ValueError(f"method must be 'fast' or 'reference', got {method!r}")
-    kw = dict(overrides)
+    _check_size(model, "model")
+    _check_size(scene, "scene")
+    kw = _checked_settings({**overrides, "chains": chains})
+    chains = kw.pop("chains")
     if not refine:
         kw["refine_steps"] = 0
     if "viewpoint" in kw and kw["viewpoint"] is not None:
-        vp = np.asarray(kw["viewpoint"], dtype=np.float64)
+        vp = real_array(kw["viewpoint"], "viewpoint")
         if vp.shape != (3,) or not np.all(np.isfinite(vp)):
             raise ValueError(f"viewpoint must be a finite (3,) point in the scene frame, got {kw['viewpoint']!r}")
         kw["viewpoint"] = tuple(float(c) for c in vp)
@@ -116,7 +163,8 @@ def pose_scores(model: R3S2Density, scene: R3S2Density, poses, *, saturation: fl
     (``saturation=0``, the cross-correlation of Eq. 2.25), or the fraction of model particles the
     scene supports (``saturation > 0``, contributions ``min(s/s_sat, 1)``)."""
     _check_models(model, scene)
-    return _core.pose_scores(model._impl, scene._impl, as_rows(poses, 7, "poses"), float(saturation))
+    return _core.pose_scores(model._impl, scene._impl, as_rows(poses, 7, "poses"),
+                             real_scalar(saturation, "saturation"))
 
 
 def pose_verification(model: R3S2Density, scene: R3S2Density, poses, *, return_segments: bool = False):

@@ -38,10 +38,13 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from . import _core
+from .conventions import real_array, real_scalar
 from .density import DEFAULT_APPEARANCE_BANDWIDTH, R3S2Density
 
 __all__ = [
     "DEFAULT_ORIENTATION_BANDWIDTH",
+    "MAX_MODEL_PARTICLES",
+    "MAX_RANSAC_ITERATIONS",
     "VOXEL_FRACTION",
     "cloud_diameter",
     "default_voxel",
@@ -62,6 +65,12 @@ VOXEL_FRACTION = 1.0 / 40.0
 BANDWIDTH_VOXELS = 1.0
 #: Default orientation bandwidth σ_r (radians) of surface and edge models.
 DEFAULT_ORIENTATION_BANDWIDTH = 0.3
+#: Most particles a builder makes (surface samples, edge particles): 10⁸ rows of oriented points
+#: are 4.8 GB, beyond any object model (the defaults give thousands) — a tiny ``voxel`` or
+#: ``spacing`` is refused instead of exhausting memory.
+MAX_MODEL_PARTICLES = 100_000_000
+#: Most RANSAC draws of :func:`segment_plane`.
+MAX_RANSAC_ITERATIONS = 1_000_000
 
 
 # ----------------------------------------------------------------------------- validation
@@ -69,10 +78,7 @@ DEFAULT_ORIENTATION_BANDWIDTH = 0.3
 def _points(a: ArrayLike, name: str = "points", *, min_rows: int = 1) -> NDArray[np.float64]:
     if isinstance(a, (str, bytes, os.PathLike)):
         raise TypeError(f"{name} must be an array of shape (n, 3), got a path; read it with graspdens.io first")
-    try:
-        arr = np.asarray(a, dtype=np.float64)
-    except (TypeError, ValueError) as e:
-        raise TypeError(f"{name} must be an array of numbers: {e}") from None
+    arr = real_array(a, name)
     if arr.ndim != 2 or arr.shape[1] != 3:
         raise ValueError(f"{name} must have shape (n, 3), got {arr.shape}")
     if arr.shape[0] < min_rows:
@@ -94,26 +100,24 @@ def _normals(a: ArrayLike, n: int) -> NDArray[np.float64]:
 
 
 def _positive(x, name: str) -> float:
-    if isinstance(x, (bool, np.bool_)) or not isinstance(x, (int, float, np.integer, np.floating)):
-        raise TypeError(f"{name} must be a number, got {type(x).__name__}")
-    x = float(x)
+    x = real_scalar(x, name)
     if not (x > 0 and math.isfinite(x)):
         raise ValueError(f"{name} must be a finite number > 0, got {x}")
     return x
 
 
-def _count(x, name: str, lo: int) -> int:
+def _count(x, name: str, lo: int, hi: int = MAX_MODEL_PARTICLES) -> int:
     if isinstance(x, (bool, np.bool_)) or not isinstance(x, (int, np.integer)):
         raise TypeError(f"{name} must be an int, got {type(x).__name__}")
-    if x < lo:
-        raise ValueError(f"{name} must be >= {lo}, got {x}")
+    if not lo <= x <= hi:
+        raise ValueError(f"{name} must be an integer in [{lo}, {hi}], got {x}")
     return int(x)
 
 
 def _viewpoint(v) -> NDArray[np.float64] | None:
     if v is None:
         return None
-    arr = np.asarray(v, dtype=np.float64)
+    arr = real_array(v, "viewpoint")
     if arr.shape != (3,) or not np.isfinite(arr).all():
         raise ValueError(f"viewpoint must be a finite (3,) position in metres, got shape {arr.shape}")
     return arr
@@ -223,14 +227,11 @@ def _colour_array(a, n: int, name: str = "appearance", cols: tuple[int, ...] = (
     """Explicit colours as floats in [0, 1]: uint8 arrays are divided by 255, floats kept."""
     if isinstance(a, (str, bytes, os.PathLike)):
         raise TypeError(f"{name} must be an array of RGB colours, got {type(a).__name__}")
-    arr = np.asarray(a)
-    if arr.dtype == np.uint8:
+    arr = np.asarray(a) if isinstance(a, np.ndarray) else None
+    if arr is not None and arr.dtype == np.uint8:
         arr = arr.astype(np.float64) / 255.0
     else:
-        try:
-            arr = np.asarray(arr, dtype=np.float64)
-        except (TypeError, ValueError) as e:
-            raise TypeError(f"{name} must be an array of numbers: {e}") from None
+        arr = real_array(a, name)
     shapes = " or ".join(f"({n}, {c})" for c in cols)
     if arr.ndim != 2 or arr.shape[1] not in cols:
         raise ValueError(f"{name} must have shape {shapes}, got {arr.shape}")
@@ -330,7 +331,7 @@ def segment_plane(points: ArrayLike, threshold: float, *, iterations: int = 256,
     """
     p = _points(points, min_rows=3)
     threshold = _positive(threshold, "threshold")
-    iterations = _count(iterations, "iterations", 1)
+    iterations = _count(iterations, "iterations", 1, MAX_RANSAC_ITERATIONS)
     rng = np.random.default_rng(seed)
     tri = p[rng.integers(0, len(p), (iterations, 3))]
     normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
@@ -458,7 +459,11 @@ def mesh_surface_model(mesh, *, voxel: float | None = None, n_points: int | None
     fc = _choose_colours(appearance, mesh_face_colours(m), len(m.faces), "the mesh")
     voxel = default_voxel(cloud_diameter(m.vertices)) if voxel is None else _positive(voxel, "voxel")
     if n_points is None:
-        n_points = max(10_000, int(8 * m.area / voxel**2))
+        wanted = max(10_000.0, 8 * m.area / voxel**2)
+        if not wanted <= MAX_MODEL_PARTICLES:
+            raise ValueError(f"voxel = {voxel} m would sample {wanted:.3g} surface points (8 per voxel face "
+                             f"area); at most MAX_MODEL_PARTICLES = {MAX_MODEL_PARTICLES}: use a larger voxel")
+        n_points = int(wanted)
     n_points = _count(n_points, "n_points", 1)
     pts, face = sample_surface(m, n_points, np.random.default_rng(seed))
     colours = None if fc is None else _voxel_colours(pts, voxel, fc[face])
@@ -557,10 +562,7 @@ def segment_model(segments: ArrayLike, *, spacing: float | None = None, position
     ``read_segments(path, return_colors=True)``; every particle of a segment carries them.
     ``None`` or ``False``: a colour-blind model.
     """
-    try:
-        seg = np.asarray(segments, dtype=np.float64)
-    except (TypeError, ValueError) as e:
-        raise TypeError(f"segments must be an array of numbers: {e}") from None
+    seg = real_array(segments, "segments")
     if seg.ndim != 3 or seg.shape[1:] != (2, 3):
         raise ValueError(f"segments must have shape (k, 2, 3) [end points], got {seg.shape}")
     if not np.all(np.isfinite(seg)):
@@ -578,7 +580,11 @@ def segment_model(segments: ArrayLike, *, spacing: float | None = None, position
     a, b, length = a[keep], b[keep], length[keep]
     ends = np.vstack([a, b])
     spacing = default_voxel(cloud_diameter(ends)) if spacing is None else _positive(spacing, "spacing")
-    count = np.maximum(1, np.rint(length / spacing)).astype(np.intp)
+    per_segment = np.maximum(1.0, np.rint(length / spacing))
+    if not per_segment.sum() <= MAX_MODEL_PARTICLES:
+        raise ValueError(f"spacing = {spacing} m would place {per_segment.sum():.3g} particles along the "
+                         f"segments; at most MAX_MODEL_PARTICLES = {MAX_MODEL_PARTICLES}: use a larger spacing")
+    count = per_segment.astype(np.intp)
     owner = np.repeat(np.arange(len(a)), count)
     # Position of each particle along its segment: (j + 1/2) / count, j = 0 … count − 1.
     j = np.arange(owner.size) - np.repeat(np.cumsum(count) - count, count)

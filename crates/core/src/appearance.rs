@@ -49,11 +49,12 @@ impl Appearance {
     /// Validate colour pairs (every component finite and in `[0, 1]`) and `σ_c` (finite, `> 0`,
     /// RGB units).
     pub fn new(colours: Vec<ColourPair>, sigma_c: f64) -> crate::Result<Appearance> {
-        if !(sigma_c.is_finite() && sigma_c > 0.0) {
-            return Err(crate::invalid!(
-                "appearance_bandwidth must be a positive finite number (RGB units in [0, 1]), got {sigma_c}"
-            ));
-        }
+        crate::limits::check_bandwidth(
+            sigma_c,
+            crate::limits::APPEARANCE_BANDWIDTH_RANGE,
+            "appearance_bandwidth",
+            "RGB units (colours in [0, 1])",
+        )?;
         for (i, c) in colours.iter().enumerate() {
             check_pair(c, &|| format!("appearance[{i}]"))?;
         }

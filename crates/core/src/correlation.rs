@@ -66,7 +66,8 @@ pub fn integrate_product<O: Orientation>(
         return Err(crate::invalid!("n_samples must be >= 1"));
     }
     let d = 3 + O::DIM;
-    let draws = g.sample(n, seed);
+    crate::limits::check_rows(n, 8 * d, "n_samples")?;
+    let draws = g.sample(n, seed)?;
     let scale = f.kernel().ln_normalizer().exp();
     let sum: f64 = parallel::install(|| {
         draws
@@ -101,6 +102,11 @@ pub fn cross_correlation<O: Orientation>(
         return Err(crate::invalid!("n_samples must be >= 1"));
     }
     let d = 3 + O::DIM;
+    // The sampled rows, then each draw as (position, orientation, colour pair, particle index).
+    let per_draw = 8 * d
+        + std::mem::size_of::<(rotation::Vec3, O::Value, crate::appearance::ColourPair)>()
+        + 4;
+    crate::limits::check_rows(n, per_draw, "n_samples")?;
     let scale = if normalized {
         g.kernel().ln_normalizer().exp()
     } else {
@@ -109,7 +115,7 @@ pub fn cross_correlation<O: Orientation>(
     // With colours on both sides each draw keeps its particle's colour pair and meets `g`'s
     // colours through the appearance factor (same draws as without colours, for the same seed).
     if let (Some(fa), Some(_)) = (f.appearance(), g.appearance()) {
-        let (rows, idx) = f.sample_indexed(n, seed);
+        let (rows, idx) = f.sample_indexed(n, seed)?;
         let draws: Vec<_> = rows
             .chunks_exact(d)
             .zip(&idx)
@@ -137,7 +143,7 @@ pub fn cross_correlation<O: Orientation>(
         }));
     }
     let draws: Vec<_> = f
-        .sample(n, seed)
+        .sample(n, seed)?
         .chunks_exact(d)
         .map(|r| ([r[0], r[1], r[2]], O::from_slice(&r[3..])))
         .collect();
@@ -161,13 +167,16 @@ pub fn sample_cross_correlation<O: Alignment>(
     g: &Density<O>,
     n: usize,
     seed: u64,
-) -> Vec<Pose> {
+) -> crate::Result<Vec<Pose>> {
     let d = 3 + O::DIM;
+    // Draws of f and of g, the poses, and the bindings' flat copy of them (7 numbers each).
+    let per_pose = 2 * 8 * d + std::mem::size_of::<Pose>() + 8 * 7;
+    crate::limits::check_rows(n, per_pose, "n")?;
     // Independent streams for f, g and the spins: seeds derived from `seed`, fixed per role.
-    let yf = f.sample(n, seed);
-    let yg = g.sample(n, seed ^ 0x5851_F42D_4C95_7F2D);
+    let yf = f.sample(n, seed)?;
+    let yg = g.sample(n, seed ^ 0x5851_F42D_4C95_7F2D)?;
     let chunk = crate::density::SAMPLE_CHUNK;
-    parallel::install(|| {
+    Ok(parallel::install(|| {
         (0..n.div_ceil(chunk))
             .into_par_iter()
             .flat_map_iter(|c| {
@@ -182,7 +191,7 @@ pub fn sample_cross_correlation<O: Alignment>(
                     .collect::<Vec<_>>()
             })
             .collect()
-    })
+    }))
 }
 
 #[inline]

@@ -589,9 +589,11 @@ impl<O: Orientation> Density<O> {
     }
 
     /// `n` draws as row-major rows, in parallel; chunk `k` of [`SAMPLE_CHUNK`] draws uses random
-    /// stream `(seed, k)`, so the result depends only on the seed.
-    pub fn sample(&self, n: usize, seed: u64) -> Vec<f64> {
+    /// stream `(seed, k)`, so the result depends only on the seed. `n` is bounded by
+    /// [`crate::limits::check_rows`] (8 bytes per number).
+    pub fn sample(&self, n: usize, seed: u64) -> crate::Result<Vec<f64>> {
         let d = row_len::<O>();
+        crate::limits::check_rows(n, 8 * d, "n")?;
         let mut out = vec![0.0; n * d];
         parallel::install(|| {
             out.par_chunks_mut(SAMPLE_CHUNK * d)
@@ -605,13 +607,14 @@ impl<O: Orientation> Density<O> {
                     }
                 })
         });
-        out
+        Ok(out)
     }
 
     /// [`Self::sample`] with each draw's particle index (the same rows for the same seed), so
     /// that a draw can carry its particle's colour pair.
-    pub fn sample_indexed(&self, n: usize, seed: u64) -> (Vec<f64>, Vec<u32>) {
+    pub fn sample_indexed(&self, n: usize, seed: u64) -> crate::Result<(Vec<f64>, Vec<u32>)> {
         let d = row_len::<O>();
+        crate::limits::check_rows(n, 8 * d + 4, "n")?;
         let mut out = vec![0.0; n * d];
         let mut idx = vec![0u32; n];
         parallel::install(|| {
@@ -628,7 +631,7 @@ impl<O: Orientation> Density<O> {
                     }
                 })
         });
-        (out, idx)
+        Ok((out, idx))
     }
 
     /// Systematic resampling (Douc et al. 2005): `n` particles picked at the strata
@@ -637,6 +640,11 @@ impl<O: Orientation> Density<O> {
         if n == 0 {
             return Err(crate::invalid!("resample needs n >= 1, got 0"));
         }
+        // Position, orientation, weight, cumulative weight and picked index of each particle.
+        let per_particle = std::mem::size_of::<Vec3>()
+            + std::mem::size_of::<O::Value>()
+            + 3 * std::mem::size_of::<f64>();
+        crate::limits::check_rows(n, per_particle, "n")?;
         let mut rng = Rng::stream(seed, 0);
         let u = rng.uniform();
         let total = self.cumulative[self.len() - 1];
@@ -668,9 +676,19 @@ impl<O: Orientation> Density<O> {
     }
 
     /// The density of `T(x)` for `x` drawn from this one, `T` the rigid motion `pose`:
-    /// positions `R p + t`, orientations `q_pose ⊗ q` (SE(3)) or `R n` (R³×S²).
-    pub fn transformed(&self, pose: &Pose) -> Self {
-        let positions = self.positions.iter().map(|p| pose.apply(p)).collect();
+    /// positions `R p + t`, orientations `q_pose ⊗ q` (SE(3)) or `R n` (R³×S²). Refused when a
+    /// moved position overflows to infinity (coordinates near the float range), as the
+    /// constructor would refuse it.
+    pub fn transformed(&self, pose: &Pose) -> crate::Result<Self> {
+        let positions: Vec<Vec3> = self.positions.iter().map(|p| pose.apply(p)).collect();
+        if let Some(i) = positions.iter().position(|p| p.iter().any(|c| !c.is_finite())) {
+            return Err(crate::invalid!(
+                "the transformed position of particles[{i}] is not finite ({:?}): moving {:?} by \
+                 the pose overflows the float range",
+                positions[i],
+                self.positions[i]
+            ));
+        }
         let orientations = self
             .orientations
             .iter()
@@ -679,7 +697,7 @@ impl<O: Orientation> Density<O> {
         let mut d = Self::from_parts(positions, orientations, self.weights.clone(), self.kernel);
         // A rigid motion moves particles, not their colours.
         d.appearance = self.appearance.clone();
-        d
+        Ok(d)
     }
 }
 

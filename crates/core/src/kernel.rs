@@ -76,18 +76,12 @@ pub struct Kernel<O: Orientation> {
 }
 
 impl<O: Orientation> Kernel<O> {
-    /// Validate bandwidths (`σ_t > 0` metres, `0 < σ_r ≤ π` radians, cutoff ≥ 1) and precompute.
+    /// Validate bandwidths (σ_t and σ_r within [`crate::limits`]' ranges, where the kernel's
+    /// arithmetic is exact to float precision; cutoff ≥ 1) and precompute.
     pub fn new(kind: KernelKind, sigma_t: f64, sigma_r: f64, cutoff: f64) -> crate::Result<Self> {
-        if !(sigma_t.is_finite() && sigma_t > 0.0) {
-            return Err(crate::invalid!(
-                "position_bandwidth must be a positive finite number of metres, got {sigma_t}"
-            ));
-        }
-        if !(sigma_r.is_finite() && sigma_r > 0.0 && sigma_r <= PI) {
-            return Err(crate::invalid!(
-                "orientation_bandwidth must be an angle in (0, π] radians, got {sigma_r}"
-            ));
-        }
+        use crate::limits::{check_bandwidth, ORIENTATION_BANDWIDTH_RANGE, POSITION_BANDWIDTH_RANGE};
+        check_bandwidth(sigma_t, POSITION_BANDWIDTH_RANGE, "position_bandwidth", "metres")?;
+        check_bandwidth(sigma_r, ORIENTATION_BANDWIDTH_RANGE, "orientation_bandwidth", "radians")?;
         if !(cutoff.is_finite() && cutoff >= 1.0) {
             return Err(crate::invalid!(
                 "cutoff must be a finite number of bandwidths >= 1, got {cutoff}"

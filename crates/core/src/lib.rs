@@ -18,6 +18,7 @@ pub mod density;
 pub mod icp;
 pub mod kdtree;
 pub mod kernel;
+pub mod limits;
 pub mod manifold;
 pub mod normals;
 pub mod parallel;

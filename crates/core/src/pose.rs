@@ -85,6 +85,25 @@ pub struct PoseSearch {
     pub seed: u64,
 }
 
+/// Inclusive ranges `(name, min, max)` of the search's integer settings. The maxima bound the
+/// work (chains × steps × points) and memory of one call far above any useful setting (the
+/// presets use 8 chains of 600–10 000 steps), so a mistyped count is refused at once instead of
+/// running for days; point counts are clamped to the model's size, so they only need to fit.
+pub const COUNT_LIMITS: [(&str, usize, usize); 8] = [
+    ("chains", 1, 1024),
+    ("steps", 1, 10_000_000),
+    ("model_points", 1, crate::limits::MAX_ROWS),
+    ("screen_points", 0, crate::limits::MAX_ROWS),
+    ("refine_steps", 0, 10_000_000),
+    ("anchors", 0, crate::limits::MAX_ROWS),
+    ("pool_size", 0, crate::limits::MAX_ROWS),
+    ("icp_iterations", 0, 10_000),
+];
+
+/// Fewest model particles a pose search accepts: two oriented points at distinct positions fix
+/// a rigid motion (one point leaves the spin about its normal and any pose's translation free).
+pub const MIN_MODEL_PARTICLES: usize = 2;
+
 impl PoseSearch {
     /// Nuklei's defaults for a model of `model_len` particles and diameter `diameter` (m):
     /// 8 chains, n = min(|model|, 1000), 10·n steps, 75 % independent proposals, T from 0.5 to
@@ -144,10 +163,22 @@ impl PoseSearch {
     }
 
     fn validate(&self) -> crate::Result<()> {
-        if self.chains == 0 || self.steps == 0 || self.model_points == 0 {
-            return Err(crate::invalid!(
-                "chains, steps and model_points must be >= 1"
-            ));
+        let counts = [
+            self.chains,
+            self.steps,
+            self.model_points,
+            self.screen_points,
+            self.refine_steps,
+            self.anchors,
+            self.pool_size,
+            self.icp_iterations,
+        ];
+        for ((name, lo, hi), v) in COUNT_LIMITS.iter().zip(counts) {
+            if !(*lo..=*hi).contains(&v) {
+                return Err(crate::invalid!(
+                    "{name} must be an integer in [{lo}, {hi}], got {v}"
+                ));
+            }
         }
         let (t0, t1) = self.temperature;
         if !(t0 > 0.0 && t1 > 0.0 && t0.is_finite() && t1.is_finite()) {
@@ -737,6 +768,7 @@ pub fn vote_hypotheses(
             scene.len()
         ));
     }
+    check_models(model, scene)?;
     let params = PoseSearch {
         verify: false,
         ..PoseSearch::fast(model.len(), diameter(model), scene.kernel().sigma_t, seed)
@@ -775,6 +807,39 @@ fn free_space(scene: &R3S2Density, params: &PoseSearch) -> Option<FreeSpace> {
     FreeSpace::new(scene.positions(), &c, 2.5 * st / median, 3.0 * st)
 }
 
+/// Refuse a model too small to have a pose (before any setting derived from its size is checked,
+/// so the message names the real problem) and a scene of fewer particles than that.
+pub fn check_models(model: &R3S2Density, scene: &R3S2Density) -> crate::Result<()> {
+    let n = model.len();
+    if n < MIN_MODEL_PARTICLES {
+        return Err(crate::invalid!(
+            "the model has {n} particle{}: pose estimation needs at least {MIN_MODEL_PARTICLES} \
+             particles at distinct positions",
+            if n == 1 { "" } else { "s" }
+        ));
+    }
+    let d = diameter(model);
+    if !(d > 0.0) {
+        return Err(crate::invalid!(
+            "the model's {n} particles all lie at one point: pose estimation needs at least \
+             {MIN_MODEL_PARTICLES} particles at distinct positions"
+        ));
+    }
+    if !d.is_finite() {
+        return Err(crate::invalid!(
+            "the model's extent overflows the float range (coordinates near ±1.8e308): \
+             give positions in metres"
+        ));
+    }
+    if scene.len() < MIN_MODEL_PARTICLES {
+        return Err(crate::invalid!(
+            "the scene has {} particle: pose estimation needs at least {MIN_MODEL_PARTICLES}",
+            scene.len()
+        ));
+    }
+    Ok(())
+}
+
 /// Largest distance between two model particles' positions, approximated through the bounding box
 /// diagonal (exact for a box-shaped cloud, within √3 otherwise) — used to scale defaults.
 pub fn diameter(model: &R3S2Density) -> f64 {
@@ -796,13 +861,9 @@ pub fn estimate_pose(
     scene: &R3S2Density,
     params: &PoseSearch,
 ) -> crate::Result<PoseEstimate> {
+    check_models(model, scene)?;
     params.validate()?;
     let diam = diameter(model);
-    if !(diam > 0.0) {
-        return Err(crate::invalid!(
-            "the model's particles all lie at one point: its pose is undefined"
-        ));
-    }
     let mut ctx = Context::new(model, scene, params, diam)?;
     ctx.build_pool();
     let all: Vec<u32> = (0..model.len() as u32).collect();
@@ -951,7 +1012,7 @@ mod tests {
             t: [0.3, -0.1, 0.05],
             q: rotation::normalize4(&[0.8, 0.2, -0.4, 0.3]),
         };
-        let moved = model.transformed(&truth);
+        let moved = model.transformed(&truth).unwrap();
         let mut srows = moved.rows();
         for _ in 0..600 {
             srows.extend([

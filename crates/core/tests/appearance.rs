@@ -128,7 +128,7 @@ fn colours_travel_with_particles() {
         t: [0.1, -0.2, 0.3],
         q: rotation::normalize4(&[0.3, -0.5, 0.2, 0.7]),
     };
-    let moved = d.transformed(&pose);
+    let moved = d.transformed(&pose).unwrap();
     assert_eq!(moved.appearance(), d.appearance());
     let wider = d.with_kernel(Kernel::new(KernelKind::Nuklei, 0.02, 0.5, 4.0).unwrap());
     assert_eq!(wider.appearance(), d.appearance());
@@ -140,8 +140,8 @@ fn colours_travel_with_particles() {
         assert_eq!(a.colour(i), &colours[j]);
     }
     // Indexed sampling draws the same rows, and the index names the kernel's particle.
-    let (s, idx) = d.sample_indexed(3000, 9);
-    assert_eq!(s, d.sample(3000, 9));
+    let (s, idx) = d.sample_indexed(3000, 9).unwrap();
+    assert_eq!(s, d.sample(3000, 9).unwrap());
     assert_eq!(idx.len(), 3000);
     assert!(idx.iter().all(|&i| (i as usize) < d.len()));
 }

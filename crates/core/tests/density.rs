@@ -81,7 +81,7 @@ fn random_se3_rows(n: usize, half: f64, seed: u64) -> Vec<f64> {
 fn kdtree_agrees_with_linear_within_bound() {
     let rows = random_se3_rows(5000, 0.1, 3);
     let d = se3(&rows, KernelKind::Gaussian, 0.005, 0.3);
-    let queries = d.sample(2000, 9);
+    let queries = d.sample(2000, 9).unwrap();
     let lin = d.evaluate(&queries, EvalMethod::Linear, false).unwrap();
     let tree = d.evaluate(&queries, EvalMethod::Tree, false).unwrap();
     let bound = d.kernel().truncation_bound();
@@ -107,7 +107,7 @@ fn results_do_not_depend_on_thread_count() {
     let rows = random_se3_rows(3000, 0.1, 4);
     let d = se3(&rows, KernelKind::Gaussian, 0.005, 0.3);
     let run = || {
-        let s = d.sample(10_000, 42);
+        let s = d.sample(10_000, 42).unwrap();
         let v = d.evaluate(&s, EvalMethod::Auto, true).unwrap();
         let c = correlation::cross_correlation(
             &d,
@@ -140,7 +140,7 @@ fn sample_moments_match_the_kernel() {
         sr,
     );
     let n = 200_000;
-    let s = d.sample(n, 5);
+    let s = d.sample(n, 5).unwrap();
     let nf = n as f64;
     for (k, mu) in [0.1, -0.2, 0.3].iter().enumerate() {
         let m = s.chunks_exact(7).map(|r| r[k]).sum::<f64>() / nf;
@@ -208,8 +208,8 @@ fn transformed_density_is_the_pushforward() {
         t: [0.3, -0.1, 0.2],
         q: rotation::normalize4(&[0.7, 0.1, 0.5, -0.2]),
     };
-    let moved = d.transformed(&x);
-    let pts = d.sample(300, 1);
+    let moved = d.transformed(&x).unwrap();
+    let pts = d.sample(300, 1).unwrap();
     let mut moved_pts = Vec::new();
     for r in pts.chunks_exact(7) {
         moved_pts.extend(x.apply(&[r[0], r[1], r[2]]));

@@ -224,9 +224,9 @@ macro_rules! density_class {
                 Ok(PyArray1::from_vec(py, out))
             }
 
-            fn sample<'py>(&self, py: Python<'py>, n: usize, seed: u64) -> Bound<'py, PyArray2<f64>> {
-                let out = py.detach(|| self.inner.sample(n, seed));
-                to_2d(py, out, Self::COLS)
+            fn sample<'py>(&self, py: Python<'py>, n: usize, seed: u64) -> PyResult<Bound<'py, PyArray2<f64>>> {
+                let out = py.detach(|| self.inner.sample(n, seed)).map_err(value_error)?;
+                Ok(to_2d(py, out, Self::COLS))
             }
 
             fn resample(&self, py: Python<'_>, n: usize, seed: u64) -> PyResult<Self> {
@@ -236,7 +236,7 @@ macro_rules! density_class {
 
             fn transformed(&self, py: Python<'_>, pose: PyReadonlyArray1<'_, f64>) -> PyResult<Self> {
                 let p = pose_of(pose.as_slice().map_err(|_| PyValueError::new_err("pose must be contiguous"))?, "pose")?;
-                Ok(Self { inner: py.detach(|| self.inner.transformed(&p)) })
+                Ok(Self { inner: py.detach(|| self.inner.transformed(&p)).map_err(value_error)? })
             }
 
             /// Same particles, new bandwidths / kernel.
@@ -269,10 +269,12 @@ macro_rules! density_class {
                 Ok(PyArray1::from_vec(py, out))
             }
 
-            fn sample_cross_correlation<'py>(&self, py: Python<'py>, other: &Self, n: usize, seed: u64) -> Bound<'py, PyArray2<f64>> {
-                let poses = py.detach(|| correlation::sample_cross_correlation(&self.inner, &other.inner, n, seed));
+            fn sample_cross_correlation<'py>(&self, py: Python<'py>, other: &Self, n: usize, seed: u64) -> PyResult<Bound<'py, PyArray2<f64>>> {
+                let poses = py
+                    .detach(|| correlation::sample_cross_correlation(&self.inner, &other.inner, n, seed))
+                    .map_err(value_error)?;
                 let flat: Vec<f64> = poses.iter().flat_map(|p| p.to_array()).collect();
-                to_2d(py, flat, 7)
+                Ok(to_2d(py, flat, 7))
             }
         }
     };
@@ -592,6 +594,26 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
         "AUTO_TREE_MIN_PARTICLES",
         core::density::AUTO_TREE_MIN_PARTICLES,
     )?;
+    m.add("MAX_ROWS", core::limits::MAX_ROWS)?;
+    m.add("MAX_BYTES", core::limits::MAX_BYTES)?;
+    m.add(
+        "POSITION_BANDWIDTH_RANGE",
+        core::limits::POSITION_BANDWIDTH_RANGE,
+    )?;
+    m.add(
+        "ORIENTATION_BANDWIDTH_RANGE",
+        core::limits::ORIENTATION_BANDWIDTH_RANGE,
+    )?;
+    m.add(
+        "APPEARANCE_BANDWIDTH_RANGE",
+        core::limits::APPEARANCE_BANDWIDTH_RANGE,
+    )?;
+    let limits = pyo3::types::PyDict::new(m.py());
+    for (name, lo, hi) in core::pose::COUNT_LIMITS {
+        limits.set_item(name, (lo, hi))?;
+    }
+    m.add("POSE_COUNT_LIMITS", limits)?;
+    m.add("MIN_MODEL_PARTICLES", core::pose::MIN_MODEL_PARTICLES)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }

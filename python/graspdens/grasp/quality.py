@@ -29,6 +29,15 @@ force ≤ 1). ε is the signed distance from the origin to the boundary of ``W``
   resist torque about their common axis): ε = −dist(0, W) ≤ 0, so 0 when the origin is in it.
 
 Both branches meet continuously at ε = 0, so ε ≤ 0 exactly when there is no force closure.
+
+Ranges (refused with ``ValueError`` outside them): ``0 ≤ μ ≤`` :data:`MAX_FRICTION` ``= 10`` and
+``3 ≤ edges ≤`` :data:`MAX_EDGES` ``= 64``. Physical friction coefficients stay below ~2 (rubber
+on dry rough surfaces), and 10 — a cone of half-angle 84° — is far beyond; for larger μ the unit
+normal component of every edge shrinks below the hulls' relative tolerances (``1e-9`` of the
+largest wrench coordinate from μ ≈ 1e8 on), the cones flatten numerically into discs and the
+hull algorithms lose their meaning. 64 edges approximate the circular cone within
+``1 − cos(π/64) = 1.2e-3`` of its radius (8 edges: 7.6e-2), while the hull's cost grows steeply
+with the number of wrenches (1000 edges took more than 30 s).
 """
 
 from __future__ import annotations
@@ -36,16 +45,21 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError
 
+from ..conventions import real_array, real_scalar
 from .hull import depth, nearest_point
 
-__all__ = ["ferrari_canny", "contact_wrenches", "min_norm_point"]
+__all__ = ["MAX_EDGES", "MAX_FRICTION", "ferrari_canny", "contact_wrenches", "min_norm_point"]
+
+#: Largest Coulomb friction coefficient accepted (see the module doc for why).
+MAX_FRICTION = 10.0
+#: Most friction-cone edges per contact.
+MAX_EDGES = 64
+# Farthest a contact may lie from the centre, in radii.
+_MAX_REACH = 1e6
 
 
 def _as_points(name: str, a) -> np.ndarray:
-    try:
-        arr = np.asarray(a, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise TypeError(f"{name} must be a numeric array of shape (n, 3)") from exc
+    arr = real_array(a, name)
     if arr.ndim == 1 and arr.shape[0] == 3:
         arr = arr[None, :]
     if arr.ndim != 2 or arr.shape[1] != 3:
@@ -79,25 +93,36 @@ def contact_wrenches(points, normals, *, friction, center, radius, edges: int = 
         raise ValueError("no contacts: points and normals are empty")
     if isinstance(edges, bool) or not isinstance(edges, (int, np.integer)):
         raise TypeError(f"edges must be an int, got {type(edges).__name__}")
-    if edges < 3:
-        raise ValueError(f"edges must be >= 3 to span a friction cone, got {edges}")
-    mu = np.asarray(friction, dtype=np.float64)
+    if not 3 <= edges <= MAX_EDGES:
+        raise ValueError(f"edges must be an integer in [3, {MAX_EDGES}] (3 spans a friction cone; "
+                         f"{MAX_EDGES} approximates it within 1.2e-3), got {edges}")
+    mu = real_array(friction, "friction")
     if mu.ndim == 0:
         mu = np.full(len(p), float(mu))
     if mu.shape != (len(p),):
         raise ValueError(f"friction must be a scalar or shape ({len(p)},), got {mu.shape}")
-    if not np.all(np.isfinite(mu)) or np.any(mu < 0):
-        raise ValueError("friction coefficients must be finite and >= 0")
+    if not np.all((mu >= 0) & (mu <= MAX_FRICTION)):
+        bad = mu[~((mu >= 0) & (mu <= MAX_FRICTION))][0]
+        raise ValueError(f"friction coefficients must lie in [0, {MAX_FRICTION:g}] (physical values "
+                         f"are below ~2; see graspdens.grasp.quality), got {bad}")
     c = _as_points("center", center)
     if len(c) != 1:
         raise ValueError("center must be a single 3-vector")
-    rho = float(radius)
+    rho = real_scalar(radius, "radius")
     if not np.isfinite(rho) or rho <= 0:
         raise ValueError(f"radius must be a finite positive length (m), got {radius!r}")
     norms = np.linalg.norm(n, axis=1, keepdims=True)
     if np.any(norms < 1e-12):
         raise ValueError("normals contains a zero vector")
     n = n / norms
+
+    # Contacts on the object lie within about one radius of the centre; far beyond it the unit
+    # normal forces vanish against the torques, as with a huge μ (and may overflow).
+    with np.errstate(over="ignore"):
+        reach = float(np.max(np.linalg.norm((p - c) / rho, axis=1)))
+    if not reach <= _MAX_REACH:
+        raise ValueError(f"a contact lies {reach:.3g} radii from center (at most {_MAX_REACH:g}): radius "
+                         "must be the object's maximum distance from center, in the same unit as points")
 
     t1, t2 = _tangent_basis(n)
     phi = 2.0 * np.pi * np.arange(edges) / edges
