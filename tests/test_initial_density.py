@@ -147,7 +147,7 @@ def test_samples_start_outside_the_mug(mug_density):
 def test_sampled_grasps_succeed_on_the_mug(mug_density):
     sim = gd.grasp.GraspSimulator("mug")
     results = sim.trials(mug_density.sample(300, seed=4), workers=1, progress=False)
-    # Measured success of samples ≈ 4 %: P(no success in 300) ≈ 5e-6 at that rate.
+    # Measured success of samples ≈ 5 % (2000 trials): P(no success in 300) ≈ 2e-7 at that rate.
     assert sum(r.success for r in results) > 0
 
 

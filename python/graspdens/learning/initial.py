@@ -21,10 +21,12 @@ particles are, and the kernels are isotropic:
 
 * σ_t = 1 mm: the kernel's component along the approach axis, added to ``U[1, 4] mm``, leaves
   ≈ 2 % of the palms inside the surface and ≈ 2 % beyond the 5 mm reach;
-* σ_r = 0.01 rad: most successful particles have the palm *flush* with the surface (several
+* σ_r = 0.005 rad: most successful particles have the palm *flush* with the surface (several
   palm contacts); a tilt ``θ`` lowers the 44.5 mm palm's rim by ``0.0445·θ`` m, which stays
   within the simulator's 0.5 mm contact tolerance only for ``θ ≲ 0.011 rad`` (measured: a
-  0.02 rad tilt of the mug's successful particles keeps 37 % of them successful).
+  0.02 rad tilt of the mug's successful particles keeps 37 % of them successful). The kernel's
+  tilt is Rayleigh with scale ``σ_r/√2``, so at 0.005 rad 99 % of the samples tilt by less than
+  0.011 rad (at 0.01 rad only 70 %: the mug's samples then succeed 3.3 % instead of 5.0 %).
 
 With such narrow kernels the density needs many particles to cover the surface broadly:
 3 000 by default (one per ≈ 4 × 4 mm patch of a 10 cm cup, each with its own spin).
@@ -54,7 +56,7 @@ __all__ = [
 DEFAULT_STANDOFF = (0.001, 0.004)
 #: Kernel bandwidths of vision-based initial densities: σ_t (m) and σ_r (rad).
 DEFAULT_POSITION_BANDWIDTH = 0.001
-DEFAULT_ORIENTATION_BANDWIDTH = 0.01
+DEFAULT_ORIENTATION_BANDWIDTH = 0.005
 #: Default number of particles.
 DEFAULT_N = 3000
 #: Largest particle count accepted (a guard against typos: 10⁶ poses are 56 MB).
