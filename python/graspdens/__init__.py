@@ -38,15 +38,16 @@ __all__ = [
     "conventions",
     "grasp",
     "io",
+    "learning",
     "scenes",
     "visual",
 ]
 
 # Subpackages with heavy dependencies (MuJoCo, trimesh) load on first use.
-_LAZY = {"grasp", "io", "scenes", "visual", "plot", "demo"}
+_LAZY = {"grasp", "io", "scenes", "visual", "plot", "demo", "learning"}
 
 if TYPE_CHECKING:
-    from . import grasp, io, scenes, visual  # noqa: F401
+    from . import grasp, io, learning, scenes, visual  # noqa: F401
 
 
 def set_num_threads(n: int) -> None:

@@ -26,7 +26,8 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--seed", type=int, default=0)
     demo.set_defaults(func=_demo)
     # Subcommands contributed by subpackages, each registering itself through add_parser().
-    for module in ("graspdens.grasp.cli", "graspdens.pose_cli"):
+    for module in ("graspdens.grasp.cli", "graspdens.pose_cli", "graspdens.learning.cli",
+                   "graspdens.learning.grasp_cli"):
         try:
             mod = importlib.import_module(module)
         except ModuleNotFoundError as e:

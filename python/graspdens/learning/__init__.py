@@ -1,4 +1,38 @@
 """Learning to grasp by exploration (thesis Chapter 4, SPEC §5 and §10).
 
-Filled in module by module; see the modules' docstrings.
+    import graspdens as gd
+    from graspdens import learning
+    res = learning.learn("mug", trials=10_000, rounds=5, out="out/learn/mug")   # resumable
+    res.density                           # SE3Density, hand → object, ∝ P(success | pose)
+    index, pose, success, epsilon, rnd = learning.load_trials("out/learn/mug")
+
+* Initial densities: :func:`object_initial_density` / :func:`vision_density` (surface-point
+  visual models), :func:`edge_density` (edge models), :func:`demonstration_density`.
+* Exploration: :func:`explore` (any initial density, any trial runner), :func:`learn` (MuJoCo);
+  balance-heuristic importance weights (:mod:`.weights`), bandwidths chosen from the trials
+  (:mod:`.bandwidth`), run directories that resume (:mod:`.store`).
+* The robot scenario: :class:`RobotScenario` (drop, scan, pose estimate, reach model, the most
+  likely achievable grasp, execution with the table), :class:`ReachModel`, :func:`drop_object`.
 """
+from .bandwidth import BandwidthChoice, select_bandwidths, select_bandwidths_by_success
+from .drop import DropResult, drop_object
+from .explore import ExplorationResult, RoundSummary, explore
+from .initial import object_initial_density, orient_outward, vision_density
+from .initial_demos import demonstration_density
+from .initial_edges import edge_density, object_edge_density
+from .reach import REJECTIONS, ReachModel, feasible_grasps
+from .robot import NO_FEASIBLE_GRASP, GraspChoice, RobotAttempt, RobotScenario, choose_grasp
+from .runners import FunctionRunner, SimulatorRunner
+from .session import learn
+from .store import RunConfigError, Trials, load_trials
+from .weights import balance_log_weights, log_mixture, success_integral, truncate_log_weights
+
+__all__ = [
+    "BandwidthChoice", "DropResult", "ExplorationResult", "FunctionRunner", "GraspChoice",
+    "NO_FEASIBLE_GRASP", "REJECTIONS", "ReachModel", "RobotAttempt", "RobotScenario", "RoundSummary",
+    "RunConfigError", "SimulatorRunner", "Trials", "balance_log_weights", "choose_grasp",
+    "demonstration_density", "drop_object", "edge_density", "explore", "feasible_grasps", "learn",
+    "load_trials", "log_mixture", "object_edge_density", "object_initial_density", "orient_outward",
+    "select_bandwidths", "select_bandwidths_by_success", "success_integral", "truncate_log_weights",
+    "vision_density",
+]

@@ -1,0 +1,42 @@
+"""``learn(obj, ...)``: exploration of a grasp object in MuJoCo, from its vision-based initial
+density, with a resumable run directory — what ``graspdens learn`` runs."""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from ..density import SE3Density
+from .explore import ExplorationResult, explore
+
+__all__ = ["learn", "DEFAULT_TRIALS", "DEFAULT_ROUNDS", "DEFAULT_EVALUATION"]
+
+#: Defaults of ``graspdens learn``: 10 000 trials in 5 rounds, then 1 000 evaluation trials.
+DEFAULT_TRIALS = 10_000
+DEFAULT_ROUNDS = 5
+DEFAULT_EVALUATION = 1000
+
+
+def learn(obj, *, trials: int = DEFAULT_TRIALS, rounds: int = DEFAULT_ROUNDS,
+          out: str | os.PathLike[str] | None = None, seed: int = 0, workers: int | None = None,
+          evaluation: int = DEFAULT_EVALUATION, initial: SE3Density | None = None,
+          bandwidth: str = "success", progress: bool = True, executor: str = "process",
+          simulator_options: dict | None = None) -> ExplorationResult:
+    """Learn to grasp ``obj`` (a built-in name or a mesh path) by exploration (SPEC §10).
+
+    ``initial`` defaults to the object's vision-based initial density
+    (:func:`~.initial.object_initial_density`). With ``out`` the run is written to that directory
+    as it goes and a rerun resumes it (:mod:`.store`); ``out/density.npz`` is the learned
+    density (hand → object) and ``out/summary.json`` the per-round trials, successes and
+    bandwidths. ``workers`` trial processes (None: one per core) never change the result.
+    """
+    from ..grasp import GraspSimulator
+    from .initial import object_initial_density
+    from .runners import SimulatorRunner
+
+    sim = GraspSimulator(obj, **(simulator_options or {}))
+    q0 = object_initial_density(obj, seed=seed) if initial is None else initial
+    name = sim.object.name
+    return explore(q0, SimulatorRunner(sim, workers=workers, executor=executor), trials=trials,
+                   rounds=rounds, seed=seed, out=Path(out) if out is not None else None,
+                   evaluation=evaluation, progress=progress, bandwidth=bandwidth,
+                   name=f"learning {name}", extra_config={"object": name})
