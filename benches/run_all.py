@@ -12,9 +12,10 @@ import sys
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-BENCHES = {"density": "bench_density.py", "pose": "bench_pose.py", "trials": "bench_trials.py"}
+BENCHES = {"density": "bench_density.py", "pose": "bench_pose.py", "trials": "bench_trials.py",
+           "initial": "bench_initial.py", "learning": "bench_learning.py"}
 #: The flag each benchmark takes for its JSON output.
-JSON_FLAG = {"density": "--json", "pose": "--out", "trials": "--json"}
+JSON_FLAG = {"density": "--json", "pose": "--out", "trials": "--json", "initial": "--json", "learning": "--json"}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -9,8 +9,8 @@ import sys
 def _demo(args: argparse.Namespace) -> int:
     from .demo import run
 
-    run(args.out, n_particles=args.particles, n_samples=args.samples, trials=args.trials, workers=args.workers,
-        seed=args.seed)
+    run(args.out, trials=args.trials, rounds=args.rounds, evaluation=args.evaluation, drops=args.drops,
+        workers=args.workers, seed=args.seed)
     return 0
 
 
@@ -19,9 +19,12 @@ def build_parser() -> argparse.ArgumentParser:
     sub = ap.add_subparsers(dest="command", required=True)
     demo = sub.add_parser("demo", help="run the quick-start demo (figure + summary)")
     demo.add_argument("--out", default="out/demo", help="output directory (default: out/demo)")
-    demo.add_argument("--particles", type=int, default=500)
-    demo.add_argument("--samples", type=int, default=20_000)
-    demo.add_argument("--trials", type=int, default=1000, help="grasp trials per density (0: densities only)")
+    demo.add_argument("--trials", type=int, default=10_000, help="learning trials (default 10000)")
+    demo.add_argument("--rounds", type=int, default=5, help="learning rounds (default 5)")
+    demo.add_argument("--evaluation", type=int, default=1000,
+                      help="trials drawn from the learned density to measure it (default 1000)")
+    demo.add_argument("--drops", type=int, default=6,
+                      help="robot-scenario drops, each grasped with the estimated and the true pose (default 6)")
     demo.add_argument("--workers", type=int, default=None, help="trial processes (default: one per core)")
     demo.add_argument("--seed", type=int, default=0)
     demo.set_defaults(func=_demo)

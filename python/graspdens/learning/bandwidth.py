@@ -121,6 +121,8 @@ MAX_SELECTION_SUCCESSES = 1500
 MAX_SELECTION_FAILURES = 3000
 #: The criterion is the predicted success rate minus this many standard errors.
 CONFIDENCE_Z = 1.0
+#: A learned density's bandwidths may grow by at most this factor per round (trust region).
+MAX_GROWTH = 2.0
 
 
 def _subsample(rng, ok: NDArray[np.bool_]) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
@@ -142,7 +144,8 @@ def select_bandwidths_by_success(poses: ArrayLike, success: ArrayLike, log_mixtu
                                  log_weights: ArrayLike | None = None, fallback: tuple[float, float],
                                  position_grid: tuple = POSITION_GRID,
                                  orientation_grid: tuple = ORIENTATION_GRID,
-                                 folds: int = FOLDS, seed: int = 0) -> BandwidthChoice:
+                                 folds: int = FOLDS, seed: int = 0,
+                                 max_growth: float = MAX_GROWTH) -> BandwidthChoice:
     """Bandwidths under which the learned density's own draws would succeed most often.
 
     All trials so far — failures too — are an importance sample of the explored region with
@@ -154,8 +157,15 @@ def select_bandwidths_by_success(poses: ArrayLike, success: ArrayLike, log_mixtu
 
     with delta-method standard error ``SE(h)``; ``log_weights`` ``(n,)`` are the learned
     density's log weights of the successes (default ``−log_mixture``: raw balance weights; the
-    entries of failures are ignored) and ``ω`` is truncated like them
-    (:func:`~.weights.truncate_log_weights`). The chosen ``h`` maximises ``S − z·SE``
+    entries of failures are ignored). ``ω`` is **not** truncated here: the trials with large
+    ``ω`` are the lone ones in sparsely explored regions, mostly failures, and capping them made
+    wide kernels look safe (measured: a goblet density chose σ_t = 12 mm and its draws
+    succeeded 5 %, down from 82 %).
+
+    Trust region: candidates are limited to at most ``max_growth`` times ``fallback`` (the
+    current proposal's bandwidths) on each axis. Trials only inform ``S(h)`` where the
+    proposals put them; a density much wider than every proposal so far puts mass where no
+    trial has been, and its estimate there is extrapolation. Narrowing is never limited. The chosen ``h`` maximises ``S − z·SE``
     (:data:`CONFIDENCE_Z`), so a kernel narrow enough to keep its mass on the success set wins,
     but not one so narrow that only a handful of held-out trials support its estimate. Kernels
     too wide put mass inside the object or out of reach and lose; this is what the held-out
@@ -163,8 +173,6 @@ def select_bandwidths_by_success(poses: ArrayLike, success: ArrayLike, log_mixtu
     ``scores[i, j]`` holds ``S − z·SE`` (−inf where not evaluated: the search is a coordinate
     ascent over the grid). Deterministic for ``seed``.
     """
-    from .weights import truncate_log_weights
-
     x = np.asarray(poses, dtype=np.float64)
     ok = np.asarray(success, dtype=bool)
     lm = np.asarray(log_mixture, dtype=np.float64)
@@ -176,13 +184,16 @@ def select_bandwidths_by_success(poses: ArrayLike, success: ArrayLike, log_mixtu
                          f"{x.shape}, {ok.shape}, {lm.shape}")
     if not np.all(np.isfinite(lm)):
         raise ValueError("log_mixture must be finite (every trial was drawn from a proposal)")
-    grids = [tuple(float(g) for g in grid) for grid in (position_grid, orientation_grid)]
+    if not (isinstance(max_growth, (int, float)) and max_growth >= 1):
+        raise ValueError(f"max_growth must be a number >= 1, got {max_growth!r}")
+    grids = [tuple(float(g) for g in grid if g <= max_growth * fb * (1 + 1e-9)) or (float(min(grid)),)
+             for grid, fb in ((position_grid, fallback[0]), (orientation_grid, fallback[1]))]
     if int(ok.sum()) < max(MIN_SUCCESSES, folds):
         return BandwidthChoice(float(fallback[0]), float(fallback[1]), False)
     rng = np.random.default_rng([seed, 0x5CC5])
     keep, inv = _subsample(rng, ok)
     x, ok, lm, ldw = x[keep], ok[keep], lm[keep], ldw[keep]
-    log_omega = truncate_log_weights(-lm + np.log(inv))
+    log_omega = -lm + np.log(inv)
     omega = np.exp(log_omega - log_omega.max())
     fold = np.empty(len(x), dtype=np.int64)
     fold[rng.permutation(len(x))] = np.arange(len(x)) % folds

@@ -189,9 +189,11 @@ class _Learner:
         if self.method == "success":
             density_lw = np.zeros(len(poses))
             density_lw[ok] = lw           # successes in trial order = self.poses in order
-            choice = select_bandwidths_by_success(poses, ok, log_mixture(trial_log_q, self.counts),
-                                                  log_weights=density_lw, fallback=self.fallback,
-                                                  seed=round_seed(self.seed, k))
+            current = self.proposals[-1][0]
+            choice = select_bandwidths_by_success(
+                poses, ok, log_mixture(trial_log_q, self.counts), log_weights=density_lw,
+                fallback=(current.position_bandwidth, current.orientation_bandwidth),
+                seed=round_seed(self.seed, k))
         else:
             choice = select_bandwidths(self.poses, lw, fallback=self.fallback, seed=round_seed(self.seed, k))
         w = np.exp(lw - lw.max())

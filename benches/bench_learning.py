@@ -1,0 +1,92 @@
+"""Learning by exploration, per object: initial vs learned success at known pose, the robot
+scenario with the learned density (estimated pose and true pose), trials per second, wall time.
+
+    python benches/bench_learning.py [--objects mug goblet teapot wine_glass] [--trials 10000]
+        [--rounds 5] [--evaluation 2000] [--drops 100] [--workers 2] [--out out/bench/learning]
+        [--json out/bench/learning.json]
+
+Each object's run directory (``OUT/<object>``) is resumable: a second call reuses its trials.
+One table, printed and written as JSON. The thesis' robot reached about 60 % after learning.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def robot_rates(obj: str, density, drops: int, seed: int) -> dict:
+    from graspdens.learning import RobotScenario
+
+    robot = RobotScenario(obj)
+    out = {}
+    for given, key in ((False, "estimated"), (True, "true_pose")):
+        t0 = time.perf_counter()
+        a = [robot.attempt(density, seed + k, pose_given=given) for k in range(drops)]
+        out[key] = {"drops": drops, "successes": int(sum(x.success for x in a)),
+                    "success_rate": float(np.mean([x.success for x in a])),
+                    "seconds_per_attempt": (time.perf_counter() - t0) / drops,
+                    "reasons": {r: sum(x.reason == r for x in a) for r in sorted({x.reason for x in a})}}
+        if not given:
+            out[key]["pose_within_1cm_15deg"] = float(np.mean(
+                [(x.pose_error[0] < 0.01) and (x.pose_error[1] < np.radians(15)) for x in a]))
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--objects", nargs="+", default=["mug", "goblet", "teapot", "wine_glass"])
+    ap.add_argument("--trials", type=int, default=10_000)
+    ap.add_argument("--rounds", type=int, default=5)
+    ap.add_argument("--evaluation", type=int, default=2000)
+    ap.add_argument("--drops", type=int, default=100, help="robot-scenario drops per object (0: skip)")
+    ap.add_argument("--workers", type=int, default=None)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", default="out/bench/learning")
+    ap.add_argument("--json", default=None)
+    args = ap.parse_args(argv)
+
+    from graspdens.learning import learn
+
+    rows = []
+    for obj in args.objects:
+        t0 = time.perf_counter()
+        res = learn(obj, trials=args.trials, rounds=args.rounds, evaluation=args.evaluation,
+                    out=Path(args.out) / obj, seed=args.seed, workers=args.workers, progress=False)
+        wall = time.perf_counter() - t0
+        s = res.summary()
+        row = {"object": obj, "trials": s["trials"], "rounds": args.rounds,
+               "initial_success": s["initial_success_rate"], "last_round_success": s["last_round_success_rate"],
+               "learned_success": s["learned_success_rate"], "learned_particles": s["learned_particles"],
+               "learning_seconds": s["seconds"], "wall_seconds_this_call": wall,
+               "trials_per_second": (s["trials"] + args.evaluation) / max(s["seconds"], 1e-9)}
+        if args.drops and res.density is not None:
+            row["robot"] = robot_rates(obj, res.density, args.drops, args.seed + 10_000)
+        rows.append(row)
+        print(json.dumps(row), file=sys.stderr, flush=True)
+
+    head = (f"{'object':<11} {'trials':>7} {'initial':>8} {'learned':>8} {'s':>7} {'trials/s':>9}"
+            f" {'robot est.':>11} {'robot true':>11} {'pose ok':>8}")
+    print(head)
+    print("-" * len(head))
+    def pct(d, key):
+        return f"{d[key]:.0%}" if d else "-"
+
+    for r in rows:
+        rb = r.get("robot", {})
+        est, tru = rb.get("estimated"), rb.get("true_pose")
+        print(f"{r['object']:<11} {r['trials']:>7} {r['initial_success']:>8.1%} {(r['learned_success'] or 0):>8.1%} "
+              f"{r['learning_seconds']:>7.0f} {r['trials_per_second']:>9.0f} {pct(est, 'success_rate'):>11} "
+              f"{pct(tru, 'success_rate'):>11} {pct(est, 'pose_within_1cm_15deg'):>8}")
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps({"rows": rows, "args": vars(args)}, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
