@@ -11,15 +11,20 @@
 * Exploration: :func:`explore` (any initial density, any trial runner), :func:`learn` (MuJoCo);
   balance-heuristic importance weights (:mod:`.weights`), bandwidths chosen from the trials
   (:mod:`.bandwidth`), run directories that resume (:mod:`.store`).
+* Generalisation (Chapter 5): :func:`candidate_parts`, :func:`rank_parts` (Bhattacharyya
+  generality), :func:`generalized_density` (Eq. 5.7) — docs/generalization.md.
 * The robot scenario: :class:`RobotScenario` (drop, scan, pose estimate, reach model, the most
   likely achievable grasp, execution with the table), :class:`ReachModel`, :func:`drop_object`.
 """
 from .bandwidth import BandwidthChoice, select_bandwidths, select_bandwidths_by_success
 from .drop import DropResult, drop_object
 from .explore import ExplorationResult, RoundSummary, explore
+from .generality import bhattacharyya, generality, rank_parts
+from .generalize import generalized_density
 from .initial import object_initial_density, orient_outward, vision_density
 from .initial_demos import demonstration_density
 from .initial_edges import edge_density, object_edge_density
+from .parts import LearnedObject, Part, candidate_parts
 from .reach import REJECTIONS, ReachModel, feasible_grasps
 from .robot import NO_FEASIBLE_GRASP, GraspChoice, RobotAttempt, RobotScenario, choose_grasp
 from .runners import FunctionRunner, SimulatorRunner
@@ -34,5 +39,6 @@ __all__ = [
     "demonstration_density", "drop_object", "edge_density", "explore", "feasible_grasps", "learn",
     "load_trials", "log_mixture", "object_edge_density", "object_initial_density", "orient_outward",
     "select_bandwidths", "select_bandwidths_by_success", "success_integral", "truncate_log_weights",
-    "vision_density",
+    "vision_density", "LearnedObject", "Part", "candidate_parts", "bhattacharyya", "generality",
+    "rank_parts", "generalized_density",
 ]
