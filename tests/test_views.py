@@ -1,0 +1,135 @@
+"""Models learned from unregistered views (graspdens.multiview, SPEC §11): known answers from
+views cut from meshes at known camera poses."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+from _data import SHARED_DATA
+from graspdens.conventions import (matrix_from_pose, pose_from_matrix, quat_from_axis_angle, rotation_distance,
+                                   transform_points)
+from graspdens.multiview import learn_model
+from graspdens.multiview.evaluate import coverage, surface_distances, visible_samples
+from graspdens.multiview.icp import icp_point_to_plane
+from graspdens.multiview.synthetic import mesh_views, relative_poses
+from graspdens.scenes import CameraIntrinsics
+
+BUNNY = SHARED_DATA / "scans" / "stanford-bunny.obj"
+# A quarter-VGA camera: 4× fewer points than a Kinect, so that a fusion runs in seconds.
+QVGA = CameraIntrinsics(320, 240, 262.5, 262.5, 159.5, 119.5)
+
+
+@pytest.fixture(scope="module")
+def bunny():
+    if not BUNNY.exists():
+        pytest.skip(f"{BUNNY} not available")
+    return trimesh.load(BUNNY, force="mesh")
+
+
+@pytest.fixture(scope="module")
+def fused(bunny):
+    """Three bunny views 60° apart around one axis (known overlap) plus a view of a box."""
+    a = np.radians([0.0, 60.0, 120.0])
+    dirs = np.column_stack([np.cos(a), np.sin(a), np.full(3, 0.4)])
+    views = mesh_views(bunny, 3, seed=3, intrinsics=QVGA, directions=dirs)
+    box = trimesh.creation.box(extents=[0.12, 0.08, 0.16])
+    other = mesh_views(box, 1, seed=4, intrinsics=QVGA)[0]
+    voxel = 0.2 / 25
+    result = learn_model([v.points for v in views] + [other.points], voxel=voxel, seed=0, chains=4)
+    return views, result, voxel
+
+
+def test_views_reregister_within_a_voxel(fused):
+    views, result, voxel = fused
+    truth = relative_poses(views)
+    est = result.poses[:3]
+    assert np.all(np.isfinite(est))
+    np.testing.assert_allclose(est[0], [0, 0, 0, 1, 0, 0, 0], atol=1e-12)  # the first view is the frame
+    # Translation of the sensor origin, ~0.6 m from the object: a 0.1° error moves it 1 mm.
+    assert np.linalg.norm(est[:, :3] - truth[:, :3], axis=1).max() < voxel
+    assert np.degrees(rotation_distance(est[:, 3:], truth[:, 3:])).max() < 2.0
+    assert all(result.fits[i].accepted for i in range(3))
+
+
+def test_view_of_another_object_is_rejected(fused):
+    _, result, _ = fused
+    assert result.rejected == [3]
+    fit = result.fits[3]
+    assert not fit.accepted and fit.reason
+    assert np.isnan(result.poses[3]).all()
+    assert 3 not in result.order
+
+
+def test_fused_surface_lies_on_the_mesh(fused, bunny):
+    views, result, voxel = fused
+    particles = result.model.particles
+    in_mesh = transform_points(views[0].camera_pose, particles[:, :3])
+    d = surface_distances(bunny, in_mesh)
+    assert d.mean() < 0.3 * voxel
+    # Normals point outwards: moving along them leaves the (watertight enough) bunny.
+    moved = transform_points(views[0].camera_pose, particles[:, :3] + 0.5 * voxel * particles[:, 3:])
+    rot = matrix_from_pose(views[0].camera_pose)[:3, :3]
+    outward = np.einsum("ij,ij->i", particles[:, 3:] @ rot.T, moved - in_mesh)
+    assert np.mean(outward > 0) > 0.99
+    seen = visible_samples(bunny, [v.camera_pose for v in views], count=4000)
+    assert coverage(seen, in_mesh, voxel) > 0.9
+    assert result.model.position_bandwidth == pytest.approx(voxel)
+
+
+def test_icp_recovers_a_small_motion():
+    rng = np.random.default_rng(0)
+    mesh = trimesh.creation.icosphere(3, 0.05)
+    mesh.vertices *= [1.0, 0.6, 1.4]  # an ellipsoid: no rotational symmetry
+    pts, face = trimesh.sample.sample_surface(mesh, 4000, seed=1)
+    nrm = mesh.face_normals[face]
+    truth = np.concatenate([[0.004, -0.003, 0.002], quat_from_axis_angle(rng.normal(size=3), np.radians(4))])
+    m = matrix_from_pose(truth)
+    src = (pts - m[:3, 3]) @ m[:3, :3]  # truth maps src onto the target
+    res = icp_point_to_plane(src, nrm @ m[:3, :3], pts, nrm, np.eye(4), max_distance=0.02)
+    got = pose_from_matrix(res.matrix)
+    assert np.linalg.norm(got[:3] - truth[:3]) < 1e-5
+    assert np.degrees(rotation_distance(got[3:], truth[3:])) < 1e-3
+    assert res.inlier_fraction == 1.0 and res.rms < 1e-6
+
+
+def test_surface_distances_of_a_box_are_exact():
+    box = trimesh.creation.box(extents=[0.2, 0.2, 0.2])
+    pts = np.array([[0.0, 0.0, 0.13], [0.0, 0.0, 0.0], [0.12, 0.12, 0.0], [0.05, 0.0, 0.1]])
+    expected = [0.03, 0.1, np.hypot(0.02, 0.02), 0.0]
+    np.testing.assert_allclose(surface_distances(box, pts, samples=20000), expected, atol=1e-12)
+
+
+@pytest.mark.parametrize("views, error, match", [
+    ("a.pcd", TypeError, "sequence"),
+    ([], ValueError, "between 1 and"),
+    ([np.zeros((50, 2))], ValueError, r"shape \(n, 3\)"),
+    ([np.full((50, 3), np.nan)], ValueError, "NaN"),
+    ([np.zeros((5, 3))], ValueError, "at least"),
+    (["a.pcd"], TypeError, "path"),
+])
+def test_bad_views_are_refused(views, error, match):
+    with pytest.raises(error, match=match):
+        learn_model(views)
+
+
+def test_bad_settings_are_refused():
+    pts = np.random.default_rng(0).normal(size=(100, 3))
+    with pytest.raises(ValueError, match="voxel"):
+        learn_model([pts], voxel=-1.0)
+    with pytest.raises(ValueError, match="min_overlap"):
+        learn_model([pts], min_overlap=0)
+    with pytest.raises(ValueError, match="viewpoints"):
+        learn_model([pts], viewpoints=np.zeros((2, 3)))
+    with pytest.raises(TypeError, match="unknown settings"):
+        learn_model([pts, pts], voxel=0.1, no_such_setting=1)
+
+
+def test_a_single_view_is_its_own_model():
+    rng = np.random.default_rng(0)
+    pts = rng.normal(size=(500, 3)) * [0.05, 0.05, 0.002] + [0, 0, 0.5]
+    r = learn_model([pts], voxel=0.01)
+    assert r.rejected == [] and r.order == [0]
+    np.testing.assert_allclose(r.poses, [[0, 0, 0, 1, 0, 0, 0]])
+    # A plane in front of the sensor: normals face the sensor at the origin (-z).
+    assert np.all(r.model.particles[:, 5] < 0)
