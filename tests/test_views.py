@@ -133,3 +133,29 @@ def test_a_single_view_is_its_own_model():
     np.testing.assert_allclose(r.poses, [[0, 0, 0, 1, 0, 0, 0]])
     # A plane in front of the sensor: normals face the sensor at the origin (-z).
     assert np.all(r.model.particles[:, 5] < 0)
+
+
+def test_model_command_writes_model_report_and_image(fused, tmp_path, capsys):
+    import json
+
+    from graspdens import io, views_cli
+    from graspdens.density import load_density
+
+    views, _, voxel = fused
+    paths = []
+    for i, v in enumerate(views[:2]):
+        paths.append(tmp_path / f"view{i}.ply")
+        io.write_ply(paths[-1], v.points)
+    out, report, image = tmp_path / "model.npz", tmp_path / "report.json", tmp_path / "model.png"
+    argv = [*map(str, paths), "--out", str(out), "--report", str(report), "--image", str(image),
+            "--voxel", str(voxel)]
+    assert views_cli.main(["model", *argv]) == 0
+    assert "2 of 2 views fused" in capsys.readouterr().out
+    model = load_density(out)
+    assert len(model) > 100
+    rep = json.loads(report.read_text())
+    assert rep["rejected"] == []
+    truth = relative_poses(views[:2])
+    # float32 PLY coordinates: the pose is the same to far below a voxel.
+    assert np.linalg.norm(np.array(rep["views"][1]["pose"][:3]) - truth[1, :3]) < voxel
+    assert image.stat().st_size > 1000

@@ -40,6 +40,7 @@ from numpy.typing import ArrayLike, NDArray
 from . import _core
 from .conventions import real_array, real_scalar
 from .density import DEFAULT_APPEARANCE_BANDWIDTH, R3S2Density
+from .multiview import learn_model  # models from unregistered views (SPEC §11)
 
 __all__ = [
     "DEFAULT_ORIENTATION_BANDWIDTH",
@@ -50,6 +51,7 @@ __all__ = [
     "default_voxel",
     "edge_model",
     "estimate_normals",
+    "learn_model",
     "mesh_face_colours",
     "mesh_surface_model",
     "scene_model",
