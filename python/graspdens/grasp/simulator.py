@@ -357,15 +357,22 @@ class GraspSimulator:
         return self._trial(p[0])
 
     def trials(self, poses, *, workers: int | None = None, executor: str = "process",
-               progress: bool = True, chunksize: int | None = None) -> list:
+               progress: bool = True, chunksize: int | None = None, out=None) -> list:
         """Run trials for ``poses`` (n, 7); results in input order, identical for any executor.
 
-        ``executor``: ``"process"`` (local process pool, ``workers`` defaults to the CPU
-        count; ``workers=1`` runs in this process), or ``"ray"`` (tasks on the Ray cluster
-        ``ray.init`` connects to; ``workers`` = number of concurrent tasks).
+        ``executor``: ``"process"`` (our own worker processes, ``workers`` defaults to the CPU
+        count; ``workers=1`` runs in this process), or ``"ray"`` (actors on the Ray cluster
+        ``ray.init`` connects to; ``workers`` = number of actors). With ``out`` (a directory)
+        every chunk of results is written there as it finishes and the same call again resumes,
+        running only the missing trials (:mod:`graspdens.grasp.checkpoint`).
         """
+        poses = validate_poses(poses)
+        if out is not None:
+            from .checkpoint import run_trials_checkpointed
+            return run_trials_checkpointed(self, poses, out, workers=workers, executor=executor,
+                                           progress=progress, chunksize=chunksize)
         from .parallel import run_trials
-        return run_trials(self, validate_poses(poses), workers=workers, executor=executor,
+        return run_trials(self, poses, workers=workers, executor=executor,
                           progress=progress, chunksize=chunksize)
 
     def initial_collision(self, poses) -> np.ndarray:
