@@ -130,7 +130,17 @@ def estimate_pose(model: R3S2Density, scene: R3S2Density, *, chains: int = 8, se
     """Pose of ``model`` in ``scene`` (both R³×S² visual models, metres) by annealed MCMC.
 
     Scores include the colour appearance factor when both model and scene carry colours
-    (``appearance``; see ``docs/vision.md``), else they are purely geometric."""
+    (``appearance``; see ``docs/vision.md``), else they are purely geometric. A
+    :class:`graspdens.hierarchy.HierarchicalModel` is located by belief propagation on its tree
+    instead (:func:`graspdens.hierarchy.estimate_pose_hierarchical`, ``docs/hierarchy.md``;
+    ``chains``, ``method`` and ``refine`` then apply to its optional flat search)."""
+    from .hierarchy.model import HierarchicalModel
+
+    if isinstance(model, HierarchicalModel):
+        from .hierarchy.inference import estimate_pose_hierarchical
+
+        return estimate_pose_hierarchical(model, scene, seed=seed, chains=chains, method=method, refine=refine,
+                                          **overrides)
     _check_models(model, scene)
     unknown = set(overrides) - _OVERRIDES
     if unknown:
@@ -195,7 +205,7 @@ class Recognition:
     ranking: list
 
 
-def recognize(models: dict[str, R3S2Density], scene: R3S2Density, *, threshold: float = 0.2,
+def recognize(models: dict, scene: R3S2Density, *, threshold: float = 0.2,
               seed: int | None = None, **kw) -> Recognition:
     """Rank ``models`` by their normalised pose likelihood in ``scene``; ``best`` is ``None`` when
     no model reaches ``threshold``.
@@ -216,7 +226,8 @@ def recognize(models: dict[str, R3S2Density], scene: R3S2Density, *, threshold: 
     ranking = []
     for i, (name, model) in enumerate(models.items()):
         est = estimate_pose(model, scene, seed=(s + i) % 2**64, **kw)
-        explained = float(pose_verification(model, scene, est.pose[None])[0])
+        flat = getattr(model, "flat", model)  # a hierarchical model is judged by its flat model
+        explained = float(pose_verification(flat, scene, est.pose[None])[0])
         ranking.append((name, explained, est))
     ranking.sort(key=lambda r: -r[1])
     best = ranking[0][0] if ranking[0][1] >= threshold else None

@@ -138,10 +138,13 @@ class Scene:
             clutter_poses=np.array(poses).reshape(-1, 7))
 
 
-#: Benchmark settings (occlusion ranges of the issue; "hard" adds a dedicated occluder).
+#: Benchmark settings (occlusion ranges of the issues; "hard" and "extreme" add a dedicated occluder).
 SETTINGS = {
     "moderate": {"occlusion_range": (0.55, 0.70), "occluder": False},
     "hard": {"occlusion_range": (0.60, 0.90), "occluder": True},
+    # Beyond the hard range: at most a fifth of the surface visible, behind an occluder (the
+    # hierarchical models' benchmark, issue 12).
+    "extreme": {"occlusion_range": (0.80, 0.92), "occluder": True},
 }
 
 

@@ -51,6 +51,7 @@ __all__ = [
     "default_voxel",
     "edge_model",
     "estimate_normals",
+    "hierarchical_model",
     "learn_model",
     "mesh_face_colours",
     "mesh_surface_model",
@@ -598,3 +599,11 @@ def segment_model(segments: ArrayLike, *, spacing: float | None = None, position
     return _density(pts, tangent, spacing, position_bandwidth, orientation_bandwidth,
                     None if colours is None else colours[keep][owner], appearance_bandwidth, weights,
                     source="the set of segments")
+
+
+def hierarchical_model(flat_model: R3S2Density, **kwargs):
+    """A hierarchy of parts learned bottom-up from a flat visual model (SPEC §11): see
+    :func:`graspdens.hierarchy.learn_hierarchy` for the settings and their defaults."""
+    from .hierarchy.model import learn_hierarchy
+
+    return learn_hierarchy(flat_model, **kwargs)
