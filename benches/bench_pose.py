@@ -82,7 +82,52 @@ def _graspdens(method):
     return run
 
 
+def _graspdens_hierarchical():
+    """graspdens' hierarchical model (SPEC §11, ``docs/hierarchy.md``): the same surface model,
+    learned into a tree of parts with the defaults, located by belief propagation. The time
+    covers both models, the learning and the inference. The last estimate (with its per-part
+    visibility) is kept on ``run.last`` for the visibility check against the ground truth."""
+    def run(model_points, model_normals, scene_points, viewpoint, *, diameter, seed):
+        try:
+            from graspdens import visual
+            from graspdens.pose import estimate_pose
+        except ImportError as exc:
+            raise MethodUnavailable(f"graspdens does not import: {exc}") from None
+        if not hasattr(visual, "hierarchical_model"):
+            raise MethodUnavailable("graspdens.visual has no hierarchical_model")
+        t0 = time.perf_counter()
+        voxel = visual.default_voxel(diameter)
+        model = visual.hierarchical_model(visual.surface_model(model_points, model_normals, voxel=voxel))
+        scene = visual.scene_model(scene_points, voxel=voxel, viewpoint=viewpoint)
+        est = estimate_pose(model, scene, seed=seed, viewpoint=viewpoint)
+        run.last = (model, est, voxel)
+        return matrix_from_pose(est.pose), time.perf_counter() - t0
+
+    run.__name__ = "graspdens_hierarchical"
+    run.last = None
+    return run
+
+
 METHODS = {"graspdens-fast": _graspdens("fast"), "graspdens-reference": _graspdens("reference"), **PEERS}
+#: Methods run only when asked for (``--hierarchical``).
+EXTRA_METHODS = {"graspdens-hierarchical": _graspdens_hierarchical()}
+VISIBLE = 0.3  # a part is visible when this fraction of its primitives is explained
+
+
+def part_visibility_truth(model, case, voxel):
+    """Ground-truth visibility of each part: the fraction of its primitives, placed at the true
+    pose, explained by the scene's *target* points alone (the renderer's labels), with the test
+    of the estimate's visibility (``graspdens.hierarchy.inference``)."""
+    from graspdens import visual
+    from graspdens.conventions import pose_from_matrix
+    from graspdens.hierarchy.inference import _SceneIndex
+
+    target = case.get("target")
+    if target is None or len(target) < 3:
+        return None
+    index = _SceneIndex(visual.scene_model(target, voxel=voxel, viewpoint=case["viewpoint"]))
+    gt = pose_from_matrix(case["gt"])
+    return [float(index.explained(model.flat.particles[p.particles], gt).mean()) for p in model.parts]
 
 
 # ----------------------------------------------------------------------------- scenes
@@ -105,11 +150,11 @@ def model_cloud(mesh, seed):
     return pts, mesh.face_normals[face]
 
 
-def benchmark_cases(bunny, clutter, per_setting, seed):
-    """Scene dicts for both synthetic settings and the real bun0 scan, and the mean seconds
-    spent generating one scene of each setting."""
+def benchmark_cases(bunny, clutter, per_setting, seed, settings=None):
+    """Scene dicts for the synthetic ``settings`` (default: all of :data:`scenes.SETTINGS`), and
+    the mean seconds spent generating one scene of each setting."""
     cases, seconds = [], {}
-    for setting in scenes.SETTINGS:
+    for setting in (scenes.SETTINGS if settings is None else settings):
         t0 = time.perf_counter()
         made = scenes.make_benchmark_scenes(bunny, setting, per_setting, seed=seed, clutter=clutter,
                                             max_tries=400)
@@ -118,7 +163,8 @@ def benchmark_cases(bunny, clutter, per_setting, seed):
         for s in made:
             cases.append({"setting": setting, "index": s.info["index"], "points": s.points,
                           "viewpoint": s.camera_pose[:3], "gt": matrix_from_pose(s.pose_gt),
-                          "occlusion": s.occlusion, "n_target": int((s.labels == 0).sum())})
+                          "occlusion": s.occlusion, "n_target": int((s.labels == 0).sum()),
+                          "target": s.points[s.labels == 0]})
     return cases, seconds
 
 
@@ -148,6 +194,9 @@ def summarise(records):
             "mean_time_s": float(np.nanmean([r["time_s"] for r in rs])) if any(
                 "error" not in r for r in rs) else None,
             "success_by_occlusion": by_occ}
+        agree = [r["part_visibility_agree"] for r in rs if "part_visibility_agree" in r]
+        if agree:
+            out[f"{key[0]}/{key[1]}"]["part_visibility_agreement"] = float(np.mean(agree))
     return out
 
 
@@ -164,7 +213,8 @@ def print_table(summary):
         print(f"{s['setting']:<11} {s['method']:<24} {s['scenes']:>3} {s['success_rate']:>6.0%} "
               f"{s['strict_success_rate']:>7.0%} {fmt(s['median_add_success'], 1e3):>10} "
               f"{fmt(s['median_rot_err_deg_success']):>9} {fmt(s['median_trans_err_success'], 1e3):>9} "
-              f"{fmt(s['mean_time_s']):>7}")
+              f"{fmt(s['mean_time_s']):>7}"
+              + (f"  parts visible agree {s['part_visibility_agreement']:.0%}" if "part_visibility_agreement" in s else ""))
 
 
 def print_real(records):
@@ -182,7 +232,12 @@ def main(argv=None):
                     help="scenes per setting for graspdens-reference (≈ 10 s each), evenly spread over "
                          "the others' (default: all of them)")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--methods", nargs="*", default=list(METHODS), choices=list(METHODS))
+    ap.add_argument("--methods", nargs="*", default=list(METHODS), choices=list(METHODS) + list(EXTRA_METHODS))
+    ap.add_argument("--hierarchical", action="store_true",
+                    help="also run graspdens' hierarchical model (belief propagation, docs/hierarchy.md) "
+                         "and check its per-part visibility against the ground truth")
+    ap.add_argument("--settings", nargs="*", default=list(scenes.SETTINGS), choices=list(scenes.SETTINGS),
+                    help="synthetic settings to generate (default: all)")
     ap.add_argument("--no-real", action="store_true", help="skip the real-scan cases")
     ap.add_argument("--remove-plane", action="store_true",
                     help="drop the table plane (RANSAC, graspdens.visual.segment_plane) from the "
@@ -192,6 +247,8 @@ def main(argv=None):
     ap.add_argument("--pictures", type=Path, default=Path("out/bench/pose"),
                     help="directory of the real-scan overlay PNGs")
     args = ap.parse_args(argv)
+    if args.hierarchical and "graspdens-hierarchical" not in args.methods:
+        args.methods.append("graspdens-hierarchical")
     if not DATA.exists():
         sys.exit(f"benchmark data not found at {DATA.resolve()} (the project's shared/data)")
 
@@ -205,7 +262,7 @@ def main(argv=None):
         cases = _subsample(cases, args.scenes)
         print(f"[scenes] {len(cases)} scenes from {args.cache}", flush=True)
     elif args.scenes:
-        cases, scene_seconds = benchmark_cases(bunny, clutter, args.scenes, args.seed)
+        cases, scene_seconds = benchmark_cases(bunny, clutter, args.scenes, args.seed, args.settings)
         if args.cache:
             with args.cache.open("wb") as f:
                 pickle.dump((cases, scene_seconds), f)
@@ -226,9 +283,10 @@ def main(argv=None):
             rec = {"method": name, "setting": case["setting"], "index": case["index"],
                    "occlusion": case["occlusion"], "n_scene": len(case["points"]),
                    "n_target": case["n_target"]}
+            method = METHODS.get(name) or EXTRA_METHODS[name]
             try:
-                est, dt = METHODS[name](m_pts, m_nrm, case["points"], case["viewpoint"],
-                                        diameter=diam, seed=args.seed + case["index"])
+                est, dt = method(m_pts, m_nrm, case["points"], case["viewpoint"],
+                                 diameter=diam, seed=args.seed + case["index"])
             except MethodUnavailable as exc:
                 skipped[name] = str(exc)
                 print(f"[skip] {name}: {exc}", flush=True)
@@ -242,6 +300,13 @@ def main(argv=None):
             rec.update(time_s=dt, pose=np.asarray(est).tolist())
             if case["gt"] is not None:
                 rec.update(evaluate(est, case["gt"], m_pts, diam))
+            if name == "graspdens-hierarchical" and case["gt"] is not None:
+                hmodel, hest, voxel = method.last
+                truth = part_visibility_truth(hmodel, case, voxel)
+                if truth is not None:
+                    rec.update(part_visibility=[p.visibility for p in hest.parts], part_visibility_gt=truth,
+                               part_visibility_agree=float(np.mean([(g >= VISIBLE) == p.visible
+                                                                    for g, p in zip(truth, hest.parts)])))
             if case["setting"].startswith("real-"):
                 rec["inliers"] = inlier_fraction(est, m_pts, case["points"], 1.5 * diam / 40)
                 _picture(args.pictures / f"{case['setting']}_{name}.png", case["points"],
