@@ -66,7 +66,7 @@ def _curve(ax, res) -> None:
     ax.set_xlabel("trials")
     ax.set_ylabel("success rate (%)")
     ax.set_ylim(0, 100)
-    ax.set_title("success against trials (each round draws from the last learned density)")
+    ax.set_title("success against trials\n(each round draws from the density learned so far)", fontsize=9)
     ax.legend(loc="lower right", fontsize=8)
 
 
@@ -134,6 +134,5 @@ def _robot(ax, attempts) -> None:
     ang = np.degrees(np.median([a.pose_error[1] for a in est])) if est else float("nan")
     ax.set_ylim(0, 105)
     ax.set_ylabel("grasp success (%)")
-    ax.set_title(f"robot scenario: drop on a table, scan among clutter, estimate the pose,\n"
-                 f"most likely reachable grasp (median pose error {err:.1f} mm, {ang:.1f}°); "
-                 f"see robot.png", fontsize=9)
+    ax.set_title(f"robot scenario (robot.png): drop, scan, pose estimate,\n"
+                 f"most likely reachable grasp; median pose error {err:.1f} mm, {ang:.1f}°", fontsize=9)
