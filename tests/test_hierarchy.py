@@ -120,7 +120,7 @@ def test_save_load_round_trip(tmp_path, flat, tree):
 # ----------------------------------------------------------------------------- inference
 
 def test_bp_finds_the_model_at_a_known_pose(flat, tree):
-    est = gd.estimate_pose(tree, _scene_of(flat, TRUE_POSE), seed=4, anchors=60)
+    est = gd.estimate_pose(tree, _scene_of(flat, TRUE_POSE), seed=4, anchors=60, flat_evidence=False)
     assert isinstance(est, HierarchicalPoseEstimate) and est.method == "hierarchical"
     diameter = visual.cloud_diameter(flat.positions)
     # ICP onto the exact surface: errors far below a voxel (diameter / 40).
@@ -147,7 +147,7 @@ def test_hidden_part_gets_low_visibility(flat, tree):
     rows = np.vstack([scene.particles, np.hstack([wall, np.tile([0, 0, 1.0], (len(wall), 1))])])
     scene = gd.R3S2Density(rows, position_bandwidth=flat.position_bandwidth,
                            orientation_bandwidth=flat.orientation_bandwidth)
-    est = gd.estimate_pose(tree, scene, seed=5, anchors=60)
+    est = gd.estimate_pose(tree, scene, seed=5, anchors=60, flat_evidence=False)
     diameter = visual.cloud_diameter(flat.positions)
     assert _add(est.pose, TRUE_POSE, flat.positions) < 0.01 * diameter
     vis = {p.index: p.visibility for p in est.parts}
@@ -158,7 +158,7 @@ def test_hidden_part_gets_low_visibility(flat, tree):
 def test_recognition_with_hierarchical_models(flat, tree):
     other = visual.mesh_surface_model(trimesh.creation.icosphere(subdivisions=3, radius=0.1), seed=0)
     models = {"sphere": learn_hierarchy(other), "object": tree}
-    rec = gd.recognize(models, _scene_of(flat, TRUE_POSE), seed=6, anchors=60)
+    rec = gd.recognize(models, _scene_of(flat, TRUE_POSE), seed=6, anchors=60, flat_evidence=False)
     assert rec.best == "object"
     assert rec.ranking[0][1] > 0.9
 

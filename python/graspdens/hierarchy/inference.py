@@ -20,9 +20,10 @@ the relation density of child ``c``'s pose in parent ``p``'s frame (:mod:`.model
    ``ε = 0.05`` — an occluded child (no evidence) scales every hypothesis alike instead of
    vetoing the object, which is what makes parts robust to occlusion. ``b_p`` lies in (0, 1].
 4. **Top**: the root's belief is the object pose likelihood. Its ``per_part`` best particles —
-   plus, with ``flat_evidence=True``, the flat search's candidates (the one-part model's own
-   evidence at the root; off by default, it doubles the time and did not raise success on the
-   extreme scenes) — are polished by point-to-plane ICP of the full model (pairs within
+   plus, with ``flat_evidence=True`` (default), the flat search's candidates (the one-part
+   model's own evidence at the root: on the pose benchmark BP alone found 83 / 17 / 17 % of the
+   moderate / hard / extreme scenes against the flat search's 100 / 100 / 50 %, with it
+   100 / 100 / 50 %) — are polished by point-to-plane ICP of the full model (pairs within
    2.5 σ_t, then σ_t) and ranked by the full model's segment-coverage score ``V``
    (:func:`graspdens.pose.pose_verification`, the flat search's criterion, so that both are
    judged on one scale); the best one is the estimate (the likelihood's largest mode).
@@ -204,7 +205,7 @@ def _message(particles, relation, seed):
 
 def estimate_pose_hierarchical(model: HierarchicalModel, scene: R3S2Density, *, seed: int | None = None,
                                anchors: int = 150, per_part: int = 24, floor: float = DEFAULT_FLOOR,
-                               flat_evidence: bool = False, icp_iterations: int = 10,
+                               flat_evidence: bool = True, icp_iterations: int = 10,
                                visible_threshold: float = VISIBLE_THRESHOLD,
                                **flat_settings) -> HierarchicalPoseEstimate:
     """Object pose of a :class:`HierarchicalModel` in ``scene`` by belief propagation (module
