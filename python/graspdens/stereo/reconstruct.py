@@ -1,0 +1,226 @@
+"""3-D edge segments from a rectified stereo pair: matching along rows, triangulation, fitting.
+
+**Matching.** The pair is rectified (:mod:`.render`): a left edge pixel at ``(u, v)`` matches a
+right edge crossing the same row ``v``. Each right edge pixel ``(u', v')`` with tangent
+``(t_u, t_v)`` is extended along its tangent to the left pixel's row, crossing it at
+``u' + (v − v') t_u / t_v`` — exact sub-pixel disparity also on slanted edges. Candidates come
+from rows ``v − 1 … v + 1``, with disparity in ``[d_min, d_max]`` pixels, tangents within
+``max_angle`` of each other, and both tangents at least ``min_slant`` from the rows: an edge
+along the epipolar line has no defined disparity. The cost of a candidate is the RGB distance
+between the two edges' side colours (the same dark → bright sign in both images,
+:mod:`.edges`); the cheapest wins if its cost is below ``max_colour`` and the runner-up (at
+another disparity) costs clearly more (``uniqueness``). A left-right check keeps only matches
+that the right pixel would choose too.
+
+**Triangulation.** Disparity ``d = u_L − u_R`` gives depth ``Z = f b / d`` and the left-camera
+point ``((u − c_x) Z / f, (v − c_y) Z / f, Z)``. Depth error grows as ``σ_Z = Z² σ_d / (f b)``.
+
+**Segments.** Matched points are grouped by their edge run (connected component) and by image
+cells of ``cell`` pixels; in each group the dominant 2-D orientation is kept (points within
+12° of the orientation with most such points), and a 3-D line is fitted by PCA with a 3-MAD
+outlier pass. A segment spans the central 90 % of its points' projections on the line; its
+colours are the median side colours. Output in the left camera frame (OpenCV axes, metres).
+"""
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .edges import EdgeMap, detect_edges
+
+__all__ = ["EdgeSegments", "match_edges", "pair_edges", "reconstruct_edges", "write_segments"]
+
+
+@dataclass(frozen=True)
+class EdgeSegments:
+    """``segments`` ``(k, 2, 3)`` end points (metres, left camera frame); ``colours`` ``(k, 6)``
+    ``[r₁ g₁ b₁ r₂ g₂ b₂]`` in [0, 1] (bright side first); ``support`` ``(k,)`` matched edge
+    pixels behind each segment; ``points`` ``(m, 3)`` every triangulated edge pixel."""
+
+    segments: NDArray[np.float64]
+    colours: NDArray[np.float64]
+    support: NDArray[np.int64]
+    points: NDArray[np.float64]
+
+    def __len__(self) -> int:
+        return len(self.segments)
+
+    def transformed(self, matrix) -> "EdgeSegments":
+        """The same segments in another frame (4 × 4 left camera → that frame)."""
+        m = np.asarray(matrix, dtype=np.float64)
+        seg = self.segments @ m[:3, :3].T + m[:3, 3]
+        return EdgeSegments(seg, self.colours, self.support, self.points @ m[:3, :3].T + m[:3, 3])
+
+
+def _best_matches(a: EdgeMap, b: EdgeMap, sign: float, d_min, d_max, max_angle, min_slant, max_colour,
+                  uniqueness):
+    """For each edge of ``a``, the index into ``b`` of its match (−1 if none) and the sub-pixel
+    position in ``b`` on ``a``'s row. ``sign``: +1 for a = left (disparity u_a − u_b), −1 for
+    a = right."""
+    cos_max, sin_slant = np.cos(max_angle), np.sin(min_slant)
+    ok_a = np.abs(a.tangent[:, 1]) >= sin_slant
+    ok_b = np.abs(b.tangent[:, 1]) >= sin_slant
+    rows_b: dict[int, NDArray[np.int64]] = {}
+    for idx in np.flatnonzero(ok_b):
+        rows_b.setdefault(int(b.pixel[idx, 1]), []).append(idx)
+    rows_b = {k: np.asarray(v) for k, v in rows_b.items()}
+    match = np.full(len(a), -1, dtype=np.int64)
+    where = np.full(len(a), np.nan)
+    for i in np.flatnonzero(ok_a):
+        v = int(a.pixel[i, 1])
+        cand = [rows_b[r] for r in (v - 1, v, v + 1) if r in rows_b]
+        if not cand:
+            continue
+        c = np.concatenate(cand)
+        row = a.position[i, 1]
+        u_b = b.position[c, 0] + (row - b.position[c, 1]) * b.tangent[c, 0] / b.tangent[c, 1]
+        d = sign * (a.position[i, 0] - u_b)
+        keep = (d >= d_min) & (d <= d_max) & (np.abs(b.tangent[c] @ a.tangent[i]) >= cos_max) \
+            & (np.abs(u_b - b.position[c, 0]) <= 1.5)
+        if not keep.any():
+            continue
+        c, u_b, d = c[keep], u_b[keep], d[keep]
+        cost = np.sqrt(((b.colour_plus[c] - a.colour_plus[i]) ** 2).sum(1)
+                       + ((b.colour_minus[c] - a.colour_minus[i]) ** 2).sum(1))
+        # Same polarity expected: gradients should agree in sign, not only as axes.
+        cost = np.where(b.normal[c] @ a.normal[i] > 0, cost, np.inf)
+        # Ties between pixels of one edge run on adjacent rows go to the nearest row.
+        cost = cost + 0.005 * np.abs(b.position[c, 1] - row)
+        order = np.argsort(cost)
+        best = order[0]
+        if not cost[best] <= max_colour:
+            continue
+        # A runner-up at another disparity that is about as good makes the match ambiguous.
+        others = order[1:][np.abs(d[order[1:]] - d[best]) > 1.0]
+        if len(others) and cost[others[0]] < uniqueness * cost[best] + 0.02:
+            continue
+        match[i], where[i] = c[best], u_b[best]
+    return match, where
+
+
+def match_edges(left: EdgeMap, right: EdgeMap, *, d_min: float = 1.0, d_max: float = 400.0,
+                max_angle: float = np.radians(20.0), min_slant: float = np.radians(20.0),
+                max_colour: float = 0.25, uniqueness: float = 1.5):
+    """Matches of left edges in the right image (module docstring): ``(left indices (m,),
+    disparities (m,))``, mutual best matches only."""
+    args = (d_min, d_max, max_angle, min_slant, max_colour, uniqueness)
+    lr, u_r = _best_matches(left, right, 1.0, *args)
+    rl, _ = _best_matches(right, left, -1.0, *args)
+    i = np.flatnonzero(lr >= 0)
+    mutual = rl[lr[i]]
+    # The right pixel's own best left match must be this left pixel or a neighbour on its run.
+    close = np.zeros(len(i), dtype=bool)
+    ok = mutual >= 0
+    close[ok] = np.abs(left.position[mutual[ok]] - left.position[i[ok]]).max(axis=1) <= 2.0
+    i = i[close]
+    return i, left.position[i, 0] - u_r[i]
+
+
+def _dominant(t: NDArray[np.float64], tol: float) -> NDArray[np.bool_]:
+    cos = np.abs(t @ t.T)
+    support = (cos >= np.cos(tol)).sum(axis=1)
+    return cos[int(np.argmax(support))] >= np.cos(tol)
+
+
+def _fit_line(p: NDArray[np.float64]):
+    c = p.mean(axis=0)
+    _, s, vt = np.linalg.svd(p - c, full_matrices=False)
+    return c, vt[0], s
+
+
+def reconstruct_edges(left_image, right_image, *, focal: float, cx: float, cy: float, baseline: float,
+                      cell: int = 10, min_support: int = 5, edges: dict | None = None,
+                      matching: dict | None = None) -> EdgeSegments:
+    """3-D edge segments from a rectified pair (module docstring). ``focal`` (pixels), principal
+    point ``(cx, cy)`` (pixels), ``baseline`` (metres; the right camera at ``+baseline`` along
+    the left camera's x axis). ``edges`` / ``matching``: keyword settings of
+    :func:`detect_edges` / :func:`match_edges`."""
+    for name, val in (("focal", focal), ("baseline", baseline)):
+        if not (np.isfinite(val) and val > 0):
+            raise ValueError(f"{name} must be a finite number > 0, got {val}")
+    if not (np.isfinite(cx) and np.isfinite(cy)):
+        raise ValueError(f"the principal point must be finite, got ({cx}, {cy})")
+    if np.shape(left_image) != np.shape(right_image):
+        raise ValueError(f"the images differ in size: {np.shape(left_image)} and {np.shape(right_image)}")
+    if not (isinstance(cell, (int, np.integer)) and cell >= 2 and isinstance(min_support, (int, np.integer))
+            and min_support >= 3):
+        raise ValueError(f"cell must be an int >= 2 pixels and min_support an int >= 3, got {cell}, {min_support}")
+    el = detect_edges(left_image, **(edges or {}))
+    er = detect_edges(right_image, **(edges or {}))
+    idx, disparity = match_edges(el, er, **(matching or {}))
+    z = focal * baseline / disparity
+    uv = el.position[idx]
+    pts = np.column_stack([(uv[:, 0] - cx) * z / focal, (uv[:, 1] - cy) * z / focal, z])
+
+    key = el.component[idx] * 10_000_000 + (el.pixel[idx, 1] // cell) * 100_000 + el.pixel[idx, 0] // cell
+    order = np.argsort(key, kind="stable")
+    bounds = np.flatnonzero(np.diff(key[order])) + 1
+    segments, colours, support = [], [], []
+    for group in np.split(order, bounds):
+        if len(group) < min_support:
+            continue
+        group = group[_dominant(el.tangent[idx[group]], np.radians(12.0))]
+        if len(group) < min_support:
+            continue
+        p = pts[group]
+        c, direction, _ = _fit_line(p)
+        resid = np.linalg.norm(np.cross(p - c, direction), axis=1)
+        mad = np.median(resid) + 1e-12
+        inl = resid <= 3.0 * 1.4826 * mad + 1e-4
+        if inl.sum() < min_support:
+            continue
+        group, p = group[inl], p[inl]
+        c, direction, _ = _fit_line(p)
+        s = (p - c) @ direction
+        lo, hi = np.percentile(s, [5, 95])
+        if hi - lo <= 0:
+            continue
+        segments.append([c + lo * direction, c + hi * direction])
+        e = idx[group]
+        colours.append(np.concatenate([np.median(el.colour_plus[e], axis=0), np.median(el.colour_minus[e], axis=0)]))
+        support.append(len(group))
+    seg = np.asarray(segments, dtype=np.float64).reshape(-1, 2, 3)
+    return EdgeSegments(seg, np.asarray(colours, dtype=np.float64).reshape(-1, 6),
+                        np.asarray(support, dtype=np.int64), pts)
+
+
+def pair_edges(pair, **kw) -> EdgeSegments:
+    """:func:`reconstruct_edges` of a rendered :class:`graspdens.stereo.StereoPair` (its rig's
+    intrinsics and baseline), segments in the left camera frame."""
+    k = pair.rig.intrinsics
+    return reconstruct_edges(pair.left, pair.right, focal=k.fx, cx=k.cx, cy=k.cy, baseline=pair.rig.baseline, **kw)
+
+
+def write_segments(path, segments, colours=None) -> Path:
+    """Write segments ``(k, 2, 3)`` (metres) and optional colours ``(k, 6)`` in [0, 1] as the
+    text format of :func:`graspdens.io.read_segments` (``x1 y1 z1 x2 y2 z2 [r1 g1 b1 r2 g2 b2]``,
+    colours as floats), atomically."""
+    import tempfile
+
+    seg = np.asarray(segments, dtype=np.float64)
+    if seg.ndim != 3 or seg.shape[1:] != (2, 3) or not np.isfinite(seg).all():
+        raise ValueError(f"segments must be a finite (k, 2, 3) array, got shape {seg.shape}")
+    table = seg.reshape(-1, 6)
+    header = "x1 y1 z1 x2 y2 z2 (metres)"
+    if colours is not None:
+        col = np.asarray(colours, dtype=np.float64)
+        if col.shape != (len(seg), 6) or not np.isfinite(col).all() or col.min() < 0 or col.max() > 1:
+            raise ValueError(f"colours must be ({len(seg)}, 6) RGB floats in [0, 1], got shape {col.shape}")
+        table = np.hstack([table, col])
+        header += " r1 g1 b1 r2 g2 b2 (0-1)"
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as f:
+            # No colour exceeds 1, so read_segments takes the block as 0-1 floats.
+            np.savetxt(f, table, fmt="%.9g", header=f"graspdens edge segments: {header}")
+        os.replace(tmp, out)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return out
