@@ -1,0 +1,66 @@
+"""``graspdens experiment generalization --out DIR [--trials N] [--rounds R] [--parts P] [--seed S]
+[--workers W]``: the thesis' Section 5.4.2 experiment (resumable: rerun the same command).
+
+Wired into the main command by ``graspdens.cli`` through :func:`add_parser`.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from .generalization import DEFAULT_EVALUATION, DEFAULT_OBJECTS, DEFAULT_PARTS, DEFAULT_ROUNDS, DEFAULT_TRIALS
+
+__all__ = ["add_parser"]
+
+
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    p = subparsers.add_parser("experiment", help="the thesis' experiments, one command each (resumable)",
+                              description="Reproduce an experiment of the thesis into a run directory.")
+    sub = p.add_subparsers(dest="experiment", required=True)
+    g = sub.add_parser(
+        "generalization", help="Chapter 5: grasp densities of novel objects from parts of known ones",
+        description="Section 5.4.2 (i-vi): vision-based initial densities and exploration of the objects, "
+                    "leave-one-out part selection by generality, generalisation-based initial densities "
+                    "and exploration from them. Writes DIR/results.json, DIR/report.md, DIR/figures/ and "
+                    "every stage's outputs; rerun the same command to resume.")
+    g.add_argument("--out", required=True, help="run directory")
+    g.add_argument("--trials", type=int, default=DEFAULT_TRIALS,
+                   help=f"trials of each exploration (default {DEFAULT_TRIALS})")
+    g.add_argument("--rounds", type=int, default=DEFAULT_ROUNDS,
+                   help=f"rounds of each exploration; round 0 (trials/rounds) is the compared one "
+                        f"(default {DEFAULT_ROUNDS})")
+    g.add_argument("--evaluation", type=int, default=DEFAULT_EVALUATION,
+                   help=f"trials drawn from each learned density (default {DEFAULT_EVALUATION})")
+    g.add_argument("--parts", type=int, default=DEFAULT_PARTS,
+                   help=f"candidate parts per leave-one-out library (default {DEFAULT_PARTS}; thesis 100)")
+    g.add_argument("--objects", nargs="+", default=list(DEFAULT_OBJECTS),
+                   help=f"at least 3 objects (default: {' '.join(DEFAULT_OBJECTS)})")
+    g.add_argument("--seed", type=int, default=0)
+    g.add_argument("--workers", type=int, default=None, help="trial processes (default: one per core)")
+    g.add_argument("--no-progress", action="store_true", help="no progress output")
+    g.set_defaults(func=run_generalization_command)
+    return p
+
+
+def run_generalization_command(args) -> int:
+    from ..learning.store import RunConfigError
+    from .generalization import run_generalization
+
+    try:
+        res = run_generalization(args.out, trials=args.trials, rounds=args.rounds, evaluation=args.evaluation,
+                                 parts=args.parts, objects=tuple(args.objects), seed=args.seed,
+                                 workers=args.workers, progress=not args.no_progress)
+    except (ValueError, TypeError, FileNotFoundError, NotADirectoryError, RunConfigError, RuntimeError) as exc:
+        print(f"graspdens experiment generalization: error: {exc}", file=sys.stderr)
+        return 2
+    print(f"{'object':<12} {'vision':>16} {'generalisation':>16} {'ratio':>6}  part")
+    for name, o in res.results["objects"].items():
+        v, g, p = o["vision"], o["generalization"], o["part"]
+        ratio = f"{g['rate'] / v['rate']:.1f}" if v["rate"] > 0 else "inf"
+        print(f"{name:<12} {v['successes']:>6}/{v['trials']:<6} {v['rate']:>6.1%}"
+              f" {g['successes']:>6}/{g['trials']:<6} {g['rate']:>6.1%} {ratio:>6}  "
+              f"{p['source']}, r = {1e3 * p['radius']:.0f} mm, m = {p['generality']:.3f}")
+    print(json.dumps({"results": str(res.out / "results.json"), "report": str(res.out / "report.md"),
+                      "seconds": res.results["seconds"]}))
+    return 0

@@ -1,0 +1,418 @@
+"""The generalisation experiment of thesis Section 5.4.2 (i–vi), one resumable run directory.
+
+For the objects ``O`` (default: goblet, mug, teapot, wine glass):
+
+i.   each object's vision-based initial density (:func:`~graspdens.learning.object_initial_density`)
+     and an exploration from it (:func:`~graspdens.learning.learn`) → its learned density;
+ii.  leave-one-out: for each *novel* object ``o``, the library ``L = O \\ {o}`` of learned objects
+     (visual model from the mesh, learned grasp density at the *comparison* bandwidths);
+iii. ``parts`` candidate parts cut from ``L`` (Section 5.3.1), each scored by its generality
+     ``m(p, L)`` (Eq. 5.6, ``c = 5``);
+iv.  the part of highest generality (``k = 1``);
+v.   ``o``'s generalisation-based initial density from it (Eq. 5.7 = Eq. 5.4 with one part), with
+     the *execution* bandwidths (the source object's learned kernels);
+vi.  an exploration of ``o`` from that density.
+
+The success rates compared (Table 5.3) are those of the trials drawn from each initial density:
+round 0 of the two explorations of each object.
+
+Layout of ``DIR`` (every file written atomically; a rerun skips what exists and resumes the rest)::
+
+    config.json                          the experiment's configuration (a rerun must match it)
+    <object>/vision_initial.npz          vision-based initial density (gd.load_density, hand → object)
+    <object>/learn/                      exploration from it (a graspdens.learning run directory)
+    <object>/parts-<key>/part-NNNN.json  candidate part NNNN of the leave-<object>-out library and
+                                         its generality; <key> hashes everything the score depends on
+    <object>/generalization_initial.npz  generalisation-based initial density
+    <object>/generalization/             exploration from it
+    results.json, report.md, figures/    the tables and figures (rewritten by every run)
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import sys
+import time
+import zlib
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Mapping, Sequence
+
+import numpy as np
+
+from ..density import R3S2Density, SE3Density, load_density
+from ..learning.explore import density_fingerprint
+from ..learning.generality import Generality, generality
+from ..learning.generalize import generalized_density
+from ..learning.initial import object_initial_density
+from ..learning.parts import LearnedObject, Part, candidate_parts
+from ..learning.session import learn
+from ..learning.store import RunConfigError, atomic_write_text
+from ..learning.transfer import DEFAULT_C
+
+__all__ = ["DEFAULT_OBJECTS", "DEFAULT_PARTS", "DEFAULT_TRIALS", "DEFAULT_ROUNDS", "DEFAULT_EVALUATION",
+           "COMPARISON_BANDWIDTHS", "GeneralizationConfig", "GeneralizationResult", "ObjectRun",
+           "run_generalization"]
+
+DEFAULT_OBJECTS = ("goblet", "mug", "teapot", "wine_glass")
+#: The thesis scores 100 parts per training triple (≈ 10 min of alignments on 2 cores); 20 keep a
+#: default run near 20 minutes. ``--parts 100`` is the thesis' size.
+DEFAULT_PARTS = 20
+#: Trials per exploration, split over ``DEFAULT_ROUNDS`` rounds: round 0 (the trials drawn from
+#: the initial density, the ones Table 5.3 compares) holds ``trials / rounds`` of them.
+DEFAULT_TRIALS = 6000
+DEFAULT_ROUNDS = 3
+DEFAULT_EVALUATION = 1000
+#: Kernels (σ_t m, σ_r rad) of the learned densities when parts are compared (Eq. 5.5): learned
+#: kernels are ≈ 1 mm / 0.01 rad, at which almost every transferred density scores f ≈ 0
+#: (docs/generalization.md); 1 cm / 0.3 rad are the project's default grasp kernels.
+COMPARISON_BANDWIDTHS = (0.01, 0.3)
+_FORMAT = "graspdens.experiment.generalization/1"
+
+
+@dataclass(frozen=True)
+class GeneralizationConfig:
+    """What an experiment is (everything its results depend on; worker counts are not).
+
+    ``objects``: at least 3 (a part's generality needs a training object other than its source).
+    ``trials``, ``rounds``, ``evaluation``: of each of the ``2·len(objects)`` explorations.
+    ``parts``: candidate parts per leave-one-out library. ``c``: Eq. 5.4's exponent. ``k``: parts
+    in Eq. 5.7. ``comparison_bandwidths``: (σ_t m, σ_r rad) of the learned densities in Eq. 5.5.
+    ``execution_bandwidths``: kernels of the generalisation-based density, None for the learned
+    kernels of the selected part's source object. ``density_particles``: particles of that
+    density. ``score_options``: keyword arguments of
+    :func:`~graspdens.learning.generality.part_object_score` (sample sizes of the estimators).
+    """
+
+    objects: tuple[str, ...] = DEFAULT_OBJECTS
+    trials: int = DEFAULT_TRIALS
+    rounds: int = DEFAULT_ROUNDS
+    evaluation: int = DEFAULT_EVALUATION
+    parts: int = DEFAULT_PARTS
+    seed: int = 0
+    c: float = DEFAULT_C
+    k: int = 1
+    comparison_bandwidths: tuple[float, float] = COMPARISON_BANDWIDTHS
+    execution_bandwidths: tuple[float, float] | None = None
+    density_particles: int = 2000
+    score_options: Mapping[str, int | float] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        objs = (self.objects,) if isinstance(self.objects, str) else tuple(self.objects)
+        if len(objs) < 3 or len(set(objs)) != len(objs) or not all(isinstance(o, str) and o for o in objs):
+            raise ValueError(f"objects must be at least 3 distinct object names (leave-one-out needs two "
+                             f"training objects, one the part's source), got {list(objs)}")
+        object.__setattr__(self, "objects", objs)
+        for name, lo, hi in (("trials", 1, 10_000_000), ("rounds", 1, 1000), ("evaluation", 0, 10_000_000),
+                             ("parts", 1, 100_000), ("seed", 0, 2**63 - 1), ("k", 1, 1000),
+                             ("density_particles", 1, 1_000_000)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not lo <= v <= hi:
+                raise ValueError(f"{name} must be an integer in [{lo}, {hi}], got {v!r}")
+            object.__setattr__(self, name, int(v))
+        if self.rounds > self.trials:
+            raise ValueError(f"rounds ({self.rounds}) must not exceed trials ({self.trials})")
+        if self.k > self.parts:
+            raise ValueError(f"k ({self.k}) must not exceed parts ({self.parts})")
+        if isinstance(self.c, bool) or not isinstance(self.c, (int, float)) or not 1 <= self.c <= 1000:
+            raise ValueError(f"c must be a number in [1, 1000], got {self.c!r}")
+        object.__setattr__(self, "c", float(self.c))
+        for name in ("comparison_bandwidths", "execution_bandwidths"):
+            bw = getattr(self, name)
+            if bw is None and name == "execution_bandwidths":
+                continue
+            try:
+                t, r = (float(x) for x in bw)
+            except (TypeError, ValueError):
+                raise ValueError(f"{name} must be a pair (σ_t m, σ_r rad), got {bw!r}") from None
+            if not (0 < t <= 1 and 0 < r <= math.pi):
+                raise ValueError(f"{name} must be (0 < σ_t ≤ 1 m, 0 < σ_r ≤ π rad), got {bw!r}")
+            object.__setattr__(self, name, (t, r))
+        object.__setattr__(self, "score_options", dict(self.score_options))
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["objects"] = list(self.objects)
+        d["comparison_bandwidths"] = list(self.comparison_bandwidths)
+        d["execution_bandwidths"] = list(self.execution_bandwidths) if self.execution_bandwidths else None
+        return {"format": _FORMAT, **d}
+
+
+@dataclass
+class ObjectRun:
+    """Outputs of one object: its two explorations' summaries (``summary.json`` of the run
+    directories), its learned density, the scored candidates of its leave-one-out library (by
+    candidate index), the selected part, the two initial densities and its visual model."""
+
+    name: str
+    vision_initial: SE3Density
+    vision: dict
+    learned: SE3Density
+    candidates: list[Part] = field(default_factory=list)
+    scores: list[dict] = field(default_factory=list)
+    selected: int | None = None
+    generalization_initial: SE3Density | None = None
+    generalization: dict | None = None
+    visual: R3S2Density | None = None
+
+
+@dataclass
+class GeneralizationResult:
+    """``results`` is the content of ``DIR/results.json``; ``runs`` the per-object outputs."""
+
+    out: Path
+    config: GeneralizationConfig
+    results: dict
+    runs: dict[str, ObjectRun]
+    #: Figure name → path relative to ``out`` (filled by the report).
+    figures: dict[str, str] = field(default_factory=dict)
+
+    def success_rates(self) -> dict[str, tuple[float, float]]:
+        """``{object: (vision-based rate, generalisation-based rate)}`` of the initial densities."""
+        return {name: (o["vision"]["rate"], o["generalization"]["rate"])
+                for name, o in self.results["objects"].items()}
+
+
+def _say(progress: bool, msg: str) -> None:
+    if progress:
+        print(f"[experiment generalization] {msg}", file=sys.stderr, flush=True)
+
+
+def _derived(seed: int, *keys: int) -> int:
+    return int(np.random.SeedSequence([seed, *keys]).generate_state(1, dtype=np.uint64)[0] % 2**63)
+
+
+def _key(name: str) -> int:
+    return zlib.crc32(name.encode("utf-8"))
+
+
+# --- stage helpers -------------------------------------------------------------------------------
+def _cached_density(path: Path, make) -> SE3Density:
+    """The density at ``path`` if it exists, else ``make()`` saved there atomically."""
+    if path.exists():
+        d = load_density(path)
+        if not isinstance(d, SE3Density):
+            raise ValueError(f"{path} holds a {type(d).__name__}, not a grasp density (SE3Density)")
+        return d
+    d = make()
+    d.save(path)
+    return d
+
+
+def _finished_run(run_dir: Path, initial: SE3Density, cfg: GeneralizationConfig) -> dict | None:
+    """The summary of a complete exploration of ``initial`` with ``cfg``'s sizes in ``run_dir``, or
+    None (then :func:`learn` runs or resumes it — it also refuses a directory of another run)."""
+    try:
+        s = json.loads((run_dir / "summary.json").read_text())
+    except (OSError, ValueError):
+        return None
+    c = s.get("config", {})
+    same = (c.get("initial") == density_fingerprint(initial) and c.get("trials") == cfg.trials
+            and c.get("rounds") == cfg.rounds and c.get("seed") == cfg.seed
+            and c.get("evaluation") == cfg.evaluation)
+    # A complete run whose trials all failed has no density.npz: a valid outcome (rate 0).
+    return s if same and s.get("complete") else None
+
+
+def _explore(name: str, initial: SE3Density, run_dir: Path, cfg: GeneralizationConfig,
+             workers: int | None, progress: bool) -> tuple[dict, SE3Density | None]:
+    s = _finished_run(run_dir, initial, cfg)
+    if s is None:
+        learn(name, trials=cfg.trials, rounds=cfg.rounds, out=run_dir, seed=cfg.seed, workers=workers,
+              evaluation=cfg.evaluation, initial=initial, progress=progress)
+        s = json.loads((run_dir / "summary.json").read_text())
+    dpath = run_dir / "density.npz"
+    return s, (load_density(dpath) if dpath.exists() else None)
+
+
+def _visual_model(name: str, seed: int) -> R3S2Density:
+    """The object's surface-point visual model, as :meth:`LearnedObject.builtin` builds it."""
+    from ..grasp.objects import load_object
+    from ..visual import mesh_surface_model
+
+    return mesh_surface_model(load_object(name).trimesh(), seed=seed, appearance=False)
+
+
+def _ranking_key(cfg: GeneralizationConfig, novel: str, library: Sequence[LearnedObject]) -> str:
+    """Hash of everything a leave-``novel``-out score depends on: the sizes and seeds, the
+    estimator options and each training object's visual model and comparison grasp density."""
+    h = hashlib.sha256()
+    h.update(json.dumps({"novel": novel, "parts": cfg.parts, "seed": cfg.seed, "c": cfg.c,
+                         "score_options": cfg.score_options}, sort_keys=True).encode())
+    for o in library:
+        h.update(o.name.encode())
+        h.update(density_fingerprint(o.grasp).encode())
+        h.update(np.ascontiguousarray(o.visual.particles).tobytes())
+        h.update(np.ascontiguousarray(o.visual.weights).tobytes())
+    return h.hexdigest()[:16]
+
+
+def _score_record(i: int, part: Part, g: Generality, seconds: float) -> dict:
+    return {"index": i, "source": part.source, "centre": [float(v) for v in part.centre],
+            "radius": part.radius, "span": part.span, "visual_particles": len(part.visual),
+            "grasp_particles": len(part.grasp), "generality": g.value, "stderr": g.stderr,
+            "per_object": {n: {"f": s.score.value, "stderr": s.score.stderr, "n": s.score.n, "ess": s.ess,
+                               "best_pose": None if s.best_pose is None else [float(v) for v in s.best_pose]}
+                           for n, s in g.per_object.items()},
+            "seconds": round(seconds, 3)}
+
+
+def _rank(cfg: GeneralizationConfig, root: Path, novel: str, library: list[LearnedObject],
+          progress: bool) -> tuple[list[Part], list[dict]]:
+    """Stage iii: the candidates of the leave-``novel``-out library and their generality, one
+    JSON file per part (a rerun scores only the missing parts)."""
+    parts = candidate_parts(library, cfg.parts, seed=_derived(cfg.seed, _key(novel)))
+    folder = root / novel / f"parts-{_ranking_key(cfg, novel, library)}"
+    scores = []
+    for i, p in enumerate(parts):
+        path = folder / f"part-{i:04d}.json"
+        if path.exists():
+            rec = json.loads(path.read_text())
+            if rec.get("source") != p.source or not np.allclose(rec.get("centre"), p.centre, atol=1e-12):
+                raise RunConfigError(f"{path} is not candidate {i} of this configuration; delete {folder}")
+        else:
+            t0 = time.perf_counter()
+            g = generality(p, library, c=cfg.c, seed=_derived(cfg.seed, _key(novel), 7, i), **cfg.score_options)
+            rec = _score_record(i, p, g, time.perf_counter() - t0)
+            atomic_write_text(path, json.dumps(rec, indent=1))
+            _say(progress, f"{novel}: part {i + 1}/{cfg.parts} from {p.source}, r = {p.radius * 1e3:.0f} mm, "
+                           f"m = {g.value:.3f} ± {g.stderr:.3f} ({rec['seconds']:.1f} s)")
+        scores.append(rec)
+    return parts, scores
+
+
+def _selected(scores: list[dict], k: int) -> list[int]:
+    """Indices of the ``k`` highest generalities (ties: lower index first)."""
+    return sorted(range(len(scores)), key=lambda i: (-scores[i]["generality"], i))[:k]
+
+
+# --- the experiment ------------------------------------------------------------------------------
+def _bind(root: Path, cfg: GeneralizationConfig) -> None:
+    path = root / "config.json"
+    want = cfg.to_dict()
+    if path.exists():
+        have = json.loads(path.read_text())
+        diff = sorted(k for k in set(want) | set(have) if want.get(k) != have.get(k))
+        if diff:
+            raise RunConfigError(f"{root} holds an experiment with another configuration (differs in "
+                                 f"{', '.join(diff)}); use another --out or delete it")
+    else:
+        atomic_write_text(path, json.dumps(want, indent=2))
+
+
+def _rate(successes: int, trials: int) -> dict:
+    p = successes / trials if trials else float("nan")
+    return {"trials": int(trials), "successes": int(successes), "rate": p,
+            "stderr": math.sqrt(p * (1 - p) / trials) if trials else float("nan")}
+
+
+def _exploration_record(summary: dict) -> dict:
+    """Round 0 (trials from the initial density) plus the whole exploration's totals."""
+    learning = [r for r in summary["rounds"] if not r["evaluation"]]
+    ev = next((r for r in summary["rounds"] if r["evaluation"]), None)
+    rec = _rate(learning[0]["successes"], learning[0]["trials"])
+    rec["exploration"] = {"trials": int(sum(r["trials"] for r in learning)),
+                          "successes": int(sum(r["successes"] for r in learning)),
+                          "rounds": [_rate(r["successes"], r["trials"])["rate"] for r in learning],
+                          "learned": _rate(ev["successes"], ev["trials"]) if ev else None}
+    return rec
+
+
+def run_generalization(out: str | os.PathLike[str], config: GeneralizationConfig | None = None, *,
+                       workers: int | None = None, progress: bool = True, **options) -> GeneralizationResult:
+    """Run (or resume) the experiment of Section 5.4.2 into ``out`` (layout in the module doc).
+
+    ``config`` or ``options`` (the fields of :class:`GeneralizationConfig`, e.g. ``trials=``,
+    ``parts=``, ``seed=``); ``workers`` trial processes (None: one per core) never change the
+    results. Returns the content of ``out/results.json`` and the per-object outputs; writes
+    ``out/report.md`` and ``out/figures/``. Raises :class:`~graspdens.learning.RunConfigError`
+    when ``out`` holds an experiment of another configuration.
+    """
+    if config is not None and options:
+        raise TypeError(f"give config or options, not both (got options {sorted(options)})")
+    cfg = config if config is not None else GeneralizationConfig(**options)
+    if not isinstance(cfg, GeneralizationConfig):
+        raise TypeError(f"config must be a GeneralizationConfig, got {type(cfg).__name__}")
+    from ..grasp.objects import load_object
+
+    for name in cfg.objects:  # fail before any work on an unknown object
+        load_object(name)
+    root = Path(out)
+    root.mkdir(parents=True, exist_ok=True)
+    _bind(root, cfg)
+    t_start = time.perf_counter()
+
+    # (i) vision-based initial densities and exploration.
+    runs: dict[str, ObjectRun] = {}
+    for name in cfg.objects:
+        _say(progress, f"{name}: vision-based initial density and exploration")
+        q0 = _cached_density(root / name / "vision_initial.npz",
+                             lambda: object_initial_density(name, seed=cfg.seed))
+        summary, learned = _explore(name, q0, root / name / "learn", cfg, workers, progress)
+        if learned is None:
+            raise RuntimeError(f"{name}: no trial of the vision-based exploration succeeded "
+                               f"({cfg.trials} trials); no learned density to cut parts from — use more trials")
+        runs[name] = ObjectRun(name, q0, summary, learned)
+
+    visual = {name: _visual_model(name, cfg.seed) for name in cfg.objects}
+    for name in cfg.objects:
+        runs[name].visual = visual[name]
+    st, sr = cfg.comparison_bandwidths
+    library_all = {name: LearnedObject(name, visual[name], runs[name].learned.with_bandwidths(
+        position_bandwidth=st, orientation_bandwidth=sr)) for name in cfg.objects}
+
+    for novel in cfg.objects:
+        run = runs[novel]
+        library = [library_all[n] for n in cfg.objects if n != novel]
+        # (ii–iv) candidates from the other objects, ranked by generality over them.
+        _say(progress, f"{novel}: scoring {cfg.parts} parts of {', '.join(o.name for o in library)}")
+        run.candidates, run.scores = _rank(cfg, root, novel, library, progress)
+        best = _selected(run.scores, cfg.k)
+        run.selected = best[0]
+
+        # (v) the generalisation-based initial density, at the execution kernels.
+        def make(best=best, novel=novel) -> SE3Density:
+            chosen = [run.candidates[i] for i in best]
+            h = generalized_density(chosen, visual[novel], k=cfg.k, c=cfg.c, n=cfg.density_particles,
+                                    seed=_derived(cfg.seed, _key(novel), 5))
+            et, er = cfg.execution_bandwidths or (runs[chosen[0].source].learned.position_bandwidth,
+                                                  runs[chosen[0].source].learned.orientation_bandwidth)
+            return h.with_bandwidths(position_bandwidth=et, orientation_bandwidth=er)
+
+        run.generalization_initial = _cached_density(root / novel / "generalization_initial.npz", make)
+        # (vi) exploration from it.
+        _say(progress, f"{novel}: exploration from the generalisation-based initial density")
+        run.generalization, _ = _explore(novel, run.generalization_initial, root / novel / "generalization",
+                                         cfg, workers, progress)
+
+    results = _results(cfg, runs, time.perf_counter() - t_start, root)
+    atomic_write_text(root / "results.json", json.dumps(results, indent=2))
+    result = GeneralizationResult(root, cfg, results, runs)
+    from .report import write_report
+
+    write_report(result)
+    _say(progress, f"wrote {root / 'results.json'} and {root / 'report.md'}")
+    return result
+
+
+def _results(cfg: GeneralizationConfig, runs: dict[str, ObjectRun], seconds: float, root: Path) -> dict:
+    objects = {}
+    total = 0.0
+    for name, run in runs.items():
+        part = dict(run.scores[run.selected])
+        part["candidates"] = len(run.scores)
+        g = run.generalization_initial
+        part["execution_bandwidths"] = [g.position_bandwidth, g.orientation_bandwidth]
+        objects[name] = {"vision": _exploration_record(run.vision),
+                         "generalization": _exploration_record(run.generalization),
+                         "part": part}
+        total += run.vision.get("seconds", 0.0) + run.generalization.get("seconds", 0.0)
+        total += sum(s["seconds"] for s in run.scores)
+    return {"objects": objects, "config": cfg.to_dict(),
+            "comparison_bandwidths": {"position_bandwidth": cfg.comparison_bandwidths[0],
+                                      "orientation_bandwidth": cfg.comparison_bandwidths[1]},
+            # Compute time of all stages (explorations and part scores, as recorded when they ran,
+            # so a resumed experiment reports the work of all its runs) and of this invocation.
+            "seconds": round(total, 1), "wall_seconds": round(seconds, 1), "out": str(root)}

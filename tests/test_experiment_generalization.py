@@ -1,0 +1,162 @@
+"""The generalisation experiment end to end (Section 5.4.2), tiny: three objects, 300 trials per
+exploration in one round, two candidate parts per library, small estimator samples (≈ 30 s).
+
+The properties: every number of results.json is what the stage outputs say (trial files, part
+files), the stored initial densities are the documented ones, the selected part is the best
+scored one, a rerun does no work and changes nothing, lost outputs are recomputed identically,
+and another configuration is refused."""
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+import graspdens as gd
+from graspdens.experiments import GeneralizationConfig, run_generalization
+from graspdens.experiments import generalization as gen_mod
+from graspdens.learning import RunConfigError, load_trials, object_initial_density
+
+OBJECTS = ("mug", "goblet", "wine_glass")
+TINY = dict(objects=OBJECTS, trials=300, rounds=1, evaluation=0, parts=2, seed=3,
+            score_options=dict(n_proposals=200, n_refine=100, n_correlation=50, n_particles=300, n_samples=300))
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("experiment") / "gx"
+    return run_generalization(out, workers=2, progress=False, **TINY)
+
+
+def _results(out):
+    r = json.loads((out / "results.json").read_text())
+    r.pop("wall_seconds")
+    return r
+
+
+def test_results_match_the_stage_outputs(tiny_run):
+    out = tiny_run.out
+    res = json.loads((out / "results.json").read_text())
+    assert set(res["objects"]) == set(OBJECTS)
+    assert res["comparison_bandwidths"] == {"position_bandwidth": 0.01, "orientation_bandwidth": 0.3}
+    for name, o in res["objects"].items():
+        for key, run_dir in (("vision", "learn"), ("generalization", "generalization")):
+            t = load_trials(out / name / run_dir)
+            first = t.round == 0
+            assert o[key]["trials"] == int(first.sum()) == 300
+            assert o[key]["successes"] == int(t.success[first].sum())
+            p = o[key]["successes"] / 300
+            assert o[key]["rate"] == pytest.approx(p)
+            assert o[key]["stderr"] == pytest.approx(np.sqrt(p * (1 - p) / 300))
+        part = o["part"]
+        assert part["source"] in OBJECTS and part["source"] != name
+        # Eq. 5.6: the mean of f over the training objects other than the part's source.
+        others = set(OBJECTS) - {name, part["source"]}
+        assert set(part["per_object"]) == others
+        assert part["generality"] == pytest.approx(np.mean([s["f"] for s in part["per_object"].values()]))
+        files = sorted((out / name).glob("parts-*/part-*.json"))
+        assert len(files) == TINY["parts"]
+        best = max(json.loads(f.read_text())["generality"] for f in files)
+        assert part["generality"] == best
+        assert part["candidates"] == TINY["parts"]
+
+
+def test_initial_densities_are_the_documented_ones(tiny_run):
+    out = tiny_run.out
+    for name in OBJECTS:
+        vision = gd.load_density(out / name / "vision_initial.npz")
+        ref = object_initial_density(name, seed=TINY["seed"])
+        np.testing.assert_array_equal(vision.particles, ref.particles)
+        g = gd.load_density(out / name / "generalization_initial.npz")
+        assert isinstance(g, gd.SE3Density) and len(g) == 2000
+        np.testing.assert_allclose(np.linalg.norm(g.orientations, axis=1), 1.0, atol=1e-9)
+        # Execution kernels: the learned kernels of the selected part's source object.
+        source = json.loads((out / "results.json").read_text())["objects"][name]["part"]["source"]
+        learned = gd.load_density(out / source / "learn" / "density.npz")
+        assert (g.position_bandwidth, g.orientation_bandwidth) == (learned.position_bandwidth,
+                                                                   learned.orientation_bandwidth)
+        # The transferred grasps are on the novel object: palms within a hand's reach of its surface.
+        model = tiny_run.runs[name].visual.positions
+        d = np.min(np.linalg.norm(g.positions[:200, None, :] - model[None, ::4, :], axis=2), axis=1)
+        assert np.median(d) < 0.05
+
+
+def test_report_has_the_tables_and_figures(tiny_run):
+    text = (tiny_run.out / "report.md").read_text()
+    for needle in ("Table 5.1", "Table 5.2", "Table 5.3", "37.9 %", "σ_t = 10 mm, σ_r = 0.3 rad"):
+        assert needle in text
+    for rel in tiny_run.figures.values():
+        assert (tiny_run.out / rel).stat().st_size > 1000
+        assert rel in text
+
+
+def test_rerun_does_no_work_and_changes_nothing(tiny_run, monkeypatch):
+    before = _results(tiny_run.out)
+
+    def forbidden(*a, **k):
+        raise AssertionError("a finished stage ran again")
+
+    for name in ("learn", "generality", "generalized_density", "object_initial_density"):
+        monkeypatch.setattr(gen_mod, name, forbidden)
+    run_generalization(tiny_run.out, workers=2, progress=False, **TINY)
+    assert _results(tiny_run.out) == before
+
+
+def test_lost_outputs_are_recomputed_identically(tiny_run, tmp_path):
+    out = tmp_path / "copy"
+    shutil.copytree(tiny_run.out, out)
+    before = _results(tiny_run.out)
+    (out / "results.json").unlink()
+    next((out / "mug").glob("parts-*/part-0001.json")).unlink()
+    (out / "goblet" / "generalization_initial.npz").unlink()
+    res = run_generalization(out, workers=2, progress=False, **TINY)
+    after = _results(out)
+    # The recomputed part's timing differs; every score and count is bit-identical.
+    for r in (before, after):
+        r.pop("seconds"), r.pop("out")
+        for o in r["objects"].values():
+            o["part"].pop("seconds")
+    assert after == before
+    np.testing.assert_array_equal(gd.load_density(out / "goblet" / "generalization_initial.npz").particles,
+                                  res.runs["goblet"].generalization_initial.particles)
+
+
+def test_another_configuration_is_refused(tiny_run):
+    with pytest.raises(RunConfigError, match="parts"):
+        run_generalization(tiny_run.out, progress=False, **{**TINY, "parts": 3})
+
+
+@pytest.mark.parametrize("bad, match", [
+    (dict(objects=("mug", "goblet")), "at least 3"),
+    (dict(objects=("mug", "mug", "goblet")), "distinct"),
+    (dict(trials=0), "trials"),
+    (dict(trials=5, rounds=6), "rounds"),
+    (dict(parts=1, k=2), "k"),
+    (dict(c=0.5), "c must"),
+    (dict(comparison_bandwidths=(float("nan"), 0.3)), "comparison_bandwidths"),
+    (dict(execution_bandwidths=(0.001, 4.0)), "execution_bandwidths"),
+    (dict(seed=-1), "seed"),
+])
+def test_bad_configuration_is_rejected(bad, match):
+    with pytest.raises(ValueError, match=match):
+        GeneralizationConfig(**bad)
+
+
+def test_unknown_object_fails_before_any_work(tmp_path):
+    with pytest.raises((ValueError, FileNotFoundError)):
+        run_generalization(tmp_path / "x", objects=("mug", "goblet", "no_such_object"), progress=False)
+    assert not (tmp_path / "x" / "mug").exists()
+
+
+def test_command_line(tmp_path, capsys):
+    from graspdens.experiments.cli import add_parser
+
+    ap = argparse.ArgumentParser(prog="graspdens")
+    add_parser(ap.add_subparsers(dest="command", required=True))
+    args = ap.parse_args(["experiment", "generalization", "--out", str(tmp_path / "x"), "--parts", "7",
+                          "--trials", "900", "--objects", "mug", "goblet"])
+    assert (args.parts, args.trials, args.rounds, args.seed) == (7, 900, gen_mod.DEFAULT_ROUNDS, 0)
+    assert args.func(args) == 2  # two objects: a precise error, no traceback
+    assert "at least 3" in capsys.readouterr().err
