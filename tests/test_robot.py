@@ -229,7 +229,9 @@ def test_true_pose_and_a_good_density_succeed(mug, upright_drop_seed):
     side = -approach[:, 2] >= -1e-3
     ok = np.array([sim.trial(p).success for p in x[side]])
     assert ok.sum() >= 3
-    good = gd.SE3Density(x[side][ok], position_bandwidth=0.001, orientation_bandwidth=0.02)
+    # Kernels far narrower than the success set (0.3 mm, 0.005 rad): every draw is one of the
+    # known good grasps up to perturbations that do not change its outcome.
+    good = gd.SE3Density(x[side][ok], position_bandwidth=3e-4, orientation_bandwidth=0.005)
     a = robot.attempt(good, upright_drop_seed, pose_given=True)
     assert a.success and a.reason == "success" and a.epsilon > 0.05
     assert a.pose_error == (0.0, 0.0)

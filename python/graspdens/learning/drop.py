@@ -1,10 +1,19 @@
 """Dropping an object onto the table: MuJoCo dynamics until it rests (SPEC §10, robot scenario).
 
 World frame: the table top is the plane ``z = 0`` (normal ``+z``). The object, a free rigid
-body made of its convex parts (:attr:`GraspObject.parts`, uniform density), starts at a
-uniformly random orientation with its lowest point ``U(height)`` above the table and its
-frame's origin within ``scatter`` of the table centre in x and y, at rest; gravity pulls it
-down and it bounces, tips and rolls until it settles. This is a *separate* dynamics model from
+body made of its convex parts (:attr:`GraspObject.parts`, uniform density), starts at rest
+with its lowest point ``U(height)`` above the table and its frame's origin within ``scatter``
+of the table centre in x and y; gravity pulls it down and it bounces, tips and rolls until it
+settles.
+
+Release orientation (:func:`release_quaternion`): a uniformly random yaw about the object's
+own axis, then its axis (object +z) tilted away from world +z by an angle ``θ`` with
+``cos θ ~ U[cos tilt, 1]`` towards a uniformly random azimuth — the object's axis is uniform on
+the spherical cap of half-angle ``tilt``. The default, ``tilt`` = 20°, is *placed upright, a
+little askew*: the thesis' robot experiment presents the objects standing on the table, and
+from 20° every built-in object settles on its base (measured, ``docs/robot.md``).
+``tilt = π`` makes the axis uniform on the sphere and, with the uniform yaw, the orientation
+uniform on SO(3): the fully random drop, where 70–85 % of landings are on the side. This is a *separate* dynamics model from
 the kinematic trial model of :mod:`graspdens.grasp.simulator`, which never runs dynamics.
 
 Contact: sliding friction 0.5 (ceramic or glass on wood), torsional 0.005 m and rolling 0.002 m
@@ -25,13 +34,16 @@ import numpy as np
 
 from ..grasp.objects import GraspObject, load_object
 
-__all__ = ["DropResult", "drop_object", "drop_model_xml"]
+__all__ = ["DropResult", "drop_object", "drop_model_xml", "release_quaternion", "DEFAULT_TILT", "is_upright"]
 
 _TIMESTEP = 0.002          # s
 _REST_LINEAR = 2e-3        # m/s
 _REST_ANGULAR = 0.02       # rad/s
 _REST_TIME = 0.25          # s below both speeds to call the object at rest
 _DENSITY = 800.0           # kg/m³; the resting pose does not depend on it (uniform density)
+
+#: Default largest release tilt (rad) of the object's axis from world +z: upright, a little askew.
+DEFAULT_TILT = math.radians(20.0)
 
 
 @dataclass(frozen=True)
@@ -75,11 +87,38 @@ def drop_model_xml(obj: GraspObject) -> str:
     ])
 
 
-def _random_quaternion(rng: np.random.Generator) -> np.ndarray:
-    """Uniform on SO(3): a normalised 4-D Gaussian, sign fixed to qw ≥ 0."""
-    q = rng.normal(size=4)
+def _quat_about(axis: np.ndarray, angle: float) -> np.ndarray:
+    return np.concatenate([[math.cos(angle / 2)], math.sin(angle / 2) * np.asarray(axis, dtype=np.float64)])
+
+
+def release_quaternion(rng: np.random.Generator, tilt: float = DEFAULT_TILT) -> np.ndarray:
+    """Release orientation (object → world, sign fixed to qw ≥ 0): ``q = q_tilt ∘ q_yaw``.
+
+    ``q_yaw`` turns by ``ψ ~ U[0, 2π)`` about the object's +z; ``q_tilt`` turns by ``θ`` about
+    the horizontal axis ``(−sin φ, cos φ, 0)``, ``φ ~ U[0, 2π)``, with ``cos θ ~ U[cos tilt, 1]``,
+    so the object's axis ``R(q)·e_z`` is uniform on the cap of half-angle ``tilt`` around world
+    +z (Archimedes: area on a sphere is linear in ``cos θ``). With ``tilt = π`` the axis is
+    uniform on S² and the yaw uniform about it: ``q`` is uniform on SO(3).
+    """
+    psi = rng.uniform(0.0, 2 * math.pi)
+    phi = rng.uniform(0.0, 2 * math.pi)
+    cos_t = rng.uniform(math.cos(tilt), 1.0)
+    theta = math.acos(min(1.0, max(-1.0, cos_t)))
+    from ..conventions import quat_multiply
+
+    q = quat_multiply(_quat_about(np.array([-math.sin(phi), math.cos(phi), 0.0]), theta),
+                      _quat_about(np.array([0.0, 0.0, 1.0]), psi))
+    q = np.asarray(q, dtype=np.float64)
     q /= np.linalg.norm(q)
     return q if q[0] >= 0 else -q
+
+
+def is_upright(pose, tolerance: float = math.radians(5.0)) -> bool:
+    """Whether the object's +z (its axis; base down for the built-in objects) is within
+    ``tolerance`` (rad) of world +z at ``pose`` (object → world)."""
+    from ..conventions import matrix_from_quat
+
+    return bool(matrix_from_quat(np.asarray(pose, dtype=np.float64)[3:])[2, 2] >= math.cos(tolerance))
 
 
 def _check_range(name: str, value, lo: float, hi: float) -> tuple[float, float]:
@@ -92,11 +131,14 @@ def _check_range(name: str, value, lo: float, hi: float) -> tuple[float, float]:
     return a, b
 
 
-def drop_object(obj, seed: int, *, height=(0.02, 0.05), scatter: float = 0.03,
-                max_time: float = 6.0) -> DropResult:
+def drop_object(obj, seed: int, *, tilt: float = DEFAULT_TILT, height=(0.02, 0.05),
+                scatter: float = 0.03, max_time: float = 6.0) -> DropResult:
     """Drop ``obj`` (built-in name, mesh path or :class:`GraspObject`) and let it settle.
 
     ``seed`` fixes the release pose (hence the result: MuJoCo's dynamics are deterministic);
+    ``tilt`` (rad, within [0, π]) the largest angle of the object's axis from world +z at release
+    (:func:`release_quaternion`; default 20°: released upright, a little askew; ``math.pi``:
+    uniformly random orientation);
     ``height`` the range (m) of the lowest point's release height above the table; ``scatter``
     (m) the half-width of the square of release positions around the table centre;
     ``max_time`` the simulated seconds after which the pose is returned even if still moving.
@@ -108,6 +150,9 @@ def drop_object(obj, seed: int, *, height=(0.02, 0.05), scatter: float = 0.03,
     o = load_object(obj)
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ValueError(f"seed must be an int >= 0, got {seed!r}")
+    if isinstance(tilt, bool) or not isinstance(tilt, (int, float, np.floating)) \
+            or not 0.0 <= float(tilt) <= math.pi:
+        raise ValueError(f"tilt must be an angle within [0, π] rad, got {tilt!r}")
     h_lo, h_hi = _check_range("height", height, 0.0, 1.0)
     if not (isinstance(scatter, (int, float)) and 0.0 <= scatter <= 0.3):
         raise ValueError(f"scatter must be within [0, 0.3] m, got {scatter!r}")
@@ -116,7 +161,7 @@ def drop_object(obj, seed: int, *, height=(0.02, 0.05), scatter: float = 0.03,
 
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0xD50F]))
     verts = np.concatenate([np.asarray(v, dtype=np.float64) for v, _ in o.parts])
-    quat = _random_quaternion(rng)
+    quat = release_quaternion(rng, float(tilt))
     low = float((verts @ matrix_from_quat(quat).T)[:, 2].min())
     pos = np.array([rng.uniform(-scatter, scatter), rng.uniform(-scatter, scatter),
                     rng.uniform(h_lo, h_hi) - low])

@@ -105,7 +105,7 @@ def _grasp(args) -> int:
     if args.table == "auto":
         n, d, _ = visual.segment_plane(points, 2 * robot.voxel, seed=args.seed)
         table = table_from_plane(n, d)
-    est = robot.estimate_pose(points, seed=args.seed, viewpoint=args.viewpoint)
+    est = robot.estimate_pose(points, seed=args.seed, viewpoint=args.viewpoint, table_world=table)
     choice = robot.choose(density, est.pose, seed=args.seed, table_world=table)
     rejections = dict(choice.rejections)
     if not choice.found:
@@ -123,8 +123,10 @@ def _grasp(args) -> int:
         "feasible": choice.feasible,
         "rejections": rejections,
         "table_pose": np.asarray(table).tolist(),
-        "pose_score": est.score,
-        "pose_seconds": est.seconds,
+        "pose_score": est.search.score,
+        "pose_verification": est.verification,
+        "pose_prior": est.prior,
+        "pose_seconds": est.search.seconds,
         "reach": {"max_tilt_rad": robot.reach.max_tilt, "base": list(robot.reach.base),
                   "min_reach": robot.reach.min_reach, "max_reach": robot.reach.max_reach},
         "conventions": "poses [x y z qw qx qy qz], metres; object_pose object->world, "

@@ -2,14 +2,17 @@
 
 One *attempt*, world frame with the table top the plane ``z = 0``:
 
-1. **drop** — the object falls onto the table from a random orientation and settles
-   (:func:`~graspdens.learning.drop.drop_object`); its resting pose ``P`` (object → world) is
-   the truth, never shown to the robot;
+1. **drop** — the object is released upright, a little askew (axis within 20° of vertical,
+   uniform yaw; ``drop_options={"tilt": math.pi}`` for a uniformly random orientation), falls
+   onto the table and settles (:func:`~graspdens.learning.drop.drop_object`); its resting pose
+   ``P`` (object → world) is the truth, never shown to the robot;
 2. **scan** — a depth view of the table with clutter and range noise
    (:func:`graspdens.scenes.make_cluttered_scene` with the target fixed at ``P``);
-3. **pose estimate** — ``P̂ = estimate_pose(model, scene)`` with the object's mesh visual model
-   (:func:`graspdens.visual.mesh_surface_model`, voxel = diameter / 40) and the scan's model
-   with the table plane removed;
+3. **pose estimate** — ``P̂`` by :func:`~graspdens.learning.support.estimate_pose_on_table`:
+   the pose search with the object's mesh visual model (voxel = diameter / 40), the scan's
+   model with the table plane removed and the camera position (free space), its candidates
+   re-ranked under the support prior — resting on the table (``"plane"``) or, for the default
+   upright drop, standing on it (``"upright"``, a yaw sweep of upright candidates);
 4. **alignment** — ``density.transformed(P̂)`` is the grasp density over hand → world poses;
    ``candidates`` (1 000) grasps are drawn from it and each gets its log density;
 5. **reach** — candidates the arm cannot execute are rejected
@@ -27,6 +30,7 @@ Everything is a pure function of ``seed``.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -35,13 +39,25 @@ import numpy as np
 from ..conventions import IDENTITY_POSE, as_pose, compose_poses, invert_pose, rotation_distance
 from ..grasp.objects import load_object
 from ..grasp.simulator import GraspSimulator, TrialResult
-from .drop import DropResult, drop_object
+from .drop import DEFAULT_TILT, DropResult, drop_object
 from .reach import ReachModel, feasible_grasps
 
-__all__ = ["RobotScenario", "RobotAttempt", "GraspChoice", "NO_FEASIBLE_GRASP", "choose_grasp"]
+__all__ = ["RobotScenario", "RobotAttempt", "GraspChoice", "Perception", "NO_FEASIBLE_GRASP", "NEAR_FAILED",
+           "choose_grasp", "near_any"]
 
 #: ``RobotAttempt.reason`` when every candidate was rejected (no trial is run).
 NO_FEASIBLE_GRASP = "no feasible grasp"
+
+#: Rejection reason of candidates near a grasp that already failed on the same resting object.
+NEAR_FAILED = "near a failed grasp"
+#: Default exclusion radius around a failed grasp: 1 cm and 0.2 rad (about the learned
+#: densities' kernel widths, so that the next choice is a genuinely different grasp).
+EXCLUSION = (0.01, 0.2)
+
+#: Largest release tilt (rad) for which the ``"auto"`` pose prior assumes the object stands
+#: upright: every built-in object released within 20° of vertical settled on its base in 40
+#: of 40 drops (at 30° the wine glass fell over 6 times; ``docs/robot.md``).
+UPRIGHT_TILT = DEFAULT_TILT
 
 #: Scan settings of the scenario: a camera 0.5–0.8 m away, 35–65° above the table (a robot's
 #: head camera looking down at the table), 3–5 clutter objects, any occlusion up to 80 %
@@ -108,14 +124,29 @@ def log_density(density, poses) -> np.ndarray:
         return np.log(density.evaluate(poses)) + density.log_normalizer
 
 
+def near_any(grasps, others, position: float, orientation: float) -> np.ndarray:
+    """``(n,)`` bool: ``grasps`` ``(n, 7)`` within ``position`` (m) *and* ``orientation`` (rad)
+    of at least one of ``others`` ``(m, 7)`` (same frame)."""
+    g = np.asarray(grasps, dtype=np.float64).reshape(-1, 7)
+    o = np.asarray(others, dtype=np.float64).reshape(-1, 7)
+    out = np.zeros(len(g), dtype=bool)
+    for x in o:
+        close = np.linalg.norm(g[:, :3] - x[:3], axis=1) <= position
+        out |= close & (rotation_distance(g[:, 3:], x[3:]) <= orientation)
+    return out
+
+
 def choose_grasp(density, object_pose, *, obj, reach: ReachModel, candidates: int = 1000,
-                 seed: int = 0, table_world=IDENTITY_POSE, simulator_options=None) -> GraspChoice:
+                 seed: int = 0, table_world=IDENTITY_POSE, simulator_options=None,
+                 exclude=None, exclusion=EXCLUSION) -> GraspChoice:
     """Steps 4–6 of the module doc: the most likely achievable grasp given ``object_pose``.
 
     ``density``: grasp density in the object frame (:class:`~graspdens.SE3Density`);
     ``object_pose`` ``(7,)`` believed object → world; ``table_world`` ``(7,)`` the believed
     table frame → world (identity: the table top is ``z = 0``); ``obj`` the object for the
-    collision test.
+    collision test. ``exclude`` ``(m, 7)`` hand → world grasps already tried and failed on
+    the object where it lies: candidates within ``exclusion = (metres, radians)`` of one of
+    them are rejected first, as :data:`NEAR_FAILED` (the key appears only with ``exclude``).
     """
     from ..density import SE3Density
 
@@ -131,6 +162,12 @@ def choose_grasp(density, object_pose, *, obj, reach: ReachModel, candidates: in
     sim = GraspSimulator(obj, table=compose_poses(invert_pose(pose), table_world),
                          **(simulator_options or {}))
     ok, counts = feasible_grasps(g, reach, sim, pose)
+    if exclude is not None and len(np.asarray(exclude).reshape(-1, 7)):
+        near = ok & near_any(g, exclude, *exclusion)
+        ok &= ~near
+        counts = {NEAR_FAILED: int(near.sum()), **counts}
+    elif exclude is not None:
+        counts = {NEAR_FAILED: 0, **counts}
     if not ok.any():
         return GraspChoice(np.full(7, np.nan), float("-inf"), len(g), 0, counts)
     idx = np.flatnonzero(ok)
@@ -146,13 +183,18 @@ class RobotScenario:
     :class:`ReachModel`; ``candidates`` grasps drawn per attempt; ``chains`` pose-search chains;
     ``scene_options`` overrides of :data:`SCENE_OPTIONS` (keywords of
     :func:`graspdens.scenes.make_cluttered_scene`); ``drop_options`` keywords of
-    :func:`drop_object`; ``simulator_options`` keywords of :class:`GraspSimulator` (not ``table``).
+    :func:`drop_object`; ``simulator_options`` keywords of :class:`GraspSimulator` (not ``table``);
+    ``pose_prior`` the support prior of the pose estimate
+    (:data:`~graspdens.learning.support.SUPPORT_PRIORS`, or ``"auto"``: ``"upright"`` when the
+    drop's release tilt is at most :data:`UPRIGHT_TILT` — such drops settle on the base — else
+    ``"plane"``).
     """
 
     def __init__(self, obj, *, reach: ReachModel | None = None, candidates: int = 1000,
                  chains: int = 8, scene_options: dict | None = None, drop_options: dict | None = None,
-                 simulator_options: dict | None = None):
+                 simulator_options: dict | None = None, pose_prior: str = "auto"):
         from .. import visual
+        from .support import SUPPORT_PRIORS
 
         self.object = load_object(obj)
         self.reach = ReachModel() if reach is None else reach
@@ -165,6 +207,12 @@ class RobotScenario:
         self.simulator_options = dict(simulator_options or {})
         if "table" in self.simulator_options:
             raise ValueError("simulator_options must not set 'table': the scenario places it")
+        if pose_prior == "auto":
+            tilt = float(self.drop_options.get("tilt", DEFAULT_TILT))
+            pose_prior = "upright" if tilt <= UPRIGHT_TILT else "plane"
+        if pose_prior not in SUPPORT_PRIORS:
+            raise ValueError(f"pose_prior must be 'auto' or one of {SUPPORT_PRIORS}, got {pose_prior!r}")
+        self.pose_prior = pose_prior
         self.mesh = self.object.trimesh()
         self.voxel = visual.default_voxel(visual.cloud_diameter(self.object.vertices))
         self.model = visual.mesh_surface_model(self.mesh, voxel=self.voxel, seed=0)
@@ -180,18 +228,33 @@ class RobotScenario:
         return make_cluttered_scene(self.mesh, target_pose=drop.pose,
                                     seed=np.random.SeedSequence([int(seed), 1]), **self.scene_options)
 
-    def estimate_pose(self, points, *, seed: int = 0, viewpoint=None):
-        """Pose estimate (:class:`graspdens.PoseEstimate`) of the object in world-frame points."""
+    def estimate_pose(self, points, *, seed: int = 0, viewpoint=None, table_world=IDENTITY_POSE):
+        """Pose estimate of the object (object → world) in world-frame ``points``: a
+        :class:`~graspdens.learning.support.TablePoseEstimate` (``.pose``), found in the table
+        frame ``table_world`` (table frame → world; identity: the table top is ``z = 0``) under
+        :attr:`pose_prior`, with free-space reasoning when ``viewpoint`` (world) is given."""
+        from dataclasses import replace
+
         from .. import visual
-        from ..pose import estimate_pose
+        from ..conventions import transform_points
+        from .support import estimate_pose_on_table
 
-        scene = visual.scene_model(points, voxel=self.voxel, viewpoint=viewpoint, remove_plane=True)
-        return estimate_pose(self.model, scene, chains=self.chains, seed=seed)
+        table_world = as_pose(table_world, "table_world")
+        to_table = invert_pose(table_world)
+        pts = transform_points(to_table, np.asarray(points, dtype=np.float64))
+        vp = None if viewpoint is None else transform_points(to_table, np.asarray(viewpoint, dtype=np.float64))
+        scene = visual.scene_model(pts, voxel=self.voxel, viewpoint=vp, remove_plane=True)
+        est = estimate_pose_on_table(self.model, scene, self.object.vertices, prior=self.pose_prior,
+                                     chains=self.chains, seed=seed, viewpoint=vp,
+                                     scan_points=None if vp is None else pts, voxel=self.voxel)
+        return replace(est, pose=compose_poses(table_world, est.pose))
 
-    def choose(self, density, object_pose, *, seed: int = 0, table_world=IDENTITY_POSE) -> GraspChoice:
+    def choose(self, density, object_pose, *, seed: int = 0, table_world=IDENTITY_POSE,
+               exclude=None, exclusion=EXCLUSION) -> GraspChoice:
         return choose_grasp(density, object_pose, obj=self.object, reach=self.reach,
                             candidates=self.candidates, seed=seed, table_world=table_world,
-                            simulator_options=self.simulator_options)
+                            simulator_options=self.simulator_options, exclude=exclude,
+                            exclusion=exclusion)
 
     def execute(self, grasp_world, true_pose) -> tuple[TrialResult, np.ndarray]:
         """The trial in the true object frame: ``(result, grasp_object)``."""
@@ -201,8 +264,8 @@ class RobotScenario:
         return sim.trial(g_obj), g_obj
 
     # ------------------------------------------------------------------ one attempt
-    def attempt(self, density, seed: int, *, pose_given: bool = False) -> RobotAttempt:
-        """Drop, (scan, estimate,) choose and execute; see the module doc."""
+    def perceive(self, seed: int, *, pose_given: bool = False) -> Perception:
+        """Steps 1–3: drop (seed ``seed``), scan and estimate (or take the true pose)."""
         t = {}
         t0 = time.perf_counter()
         drop = self.drop(seed)
@@ -220,21 +283,46 @@ class RobotScenario:
             t["pose"] = time.perf_counter() - t1
         err = (float(np.linalg.norm(pose[:3] - true_pose[:3])),
                float(rotation_distance(pose[3:], true_pose[3:])))
-        t1 = time.perf_counter()
-        choice = self.choose(density, pose, seed=_derived(seed, 3))
-        t["choice"] = time.perf_counter() - t1
+        return Perception(int(seed), bool(pose_given), drop, pose, err, t)
+
+    def act(self, density, seen: Perception, *, seed: int, exclude=None,
+            exclusion=EXCLUSION) -> RobotAttempt:
+        """Steps 4–7 on a perceived resting object: choose (candidates drawn with ``seed``,
+        those near ``exclude`` rejected) and execute."""
+        t = dict(seen.seconds)
+        t0 = time.perf_counter()
+        true_pose, pose = seen.drop.pose, seen.object_pose
+        choice = self.choose(density, pose, seed=seed, exclude=exclude, exclusion=exclusion)
+        t["choice"] = time.perf_counter() - t0
         if not choice.found:
             nan = np.full(7, np.nan)
-            t["total"] = time.perf_counter() - t0
-            return RobotAttempt(int(seed), pose_given, drop, true_pose, pose, err, choice, nan, nan,
-                                False, 0.0, NO_FEASIBLE_GRASP, None, t)
+            t["total"] = sum(t.values())
+            return RobotAttempt(seen.seed, seen.pose_given, seen.drop, true_pose, pose, seen.pose_error,
+                                choice, nan, nan, False, 0.0, NO_FEASIBLE_GRASP, None, t)
         t1 = time.perf_counter()
         result, g_obj = self.execute(choice.grasp_world, true_pose)
         t["trial"] = time.perf_counter() - t1
-        t["total"] = time.perf_counter() - t0
-        return RobotAttempt(int(seed), pose_given, drop, true_pose, pose, err, choice,
-                            choice.grasp_world, g_obj, result.success, result.epsilon,
+        t["total"] = sum(v for k, v in t.items() if k != "total")
+        return RobotAttempt(seen.seed, seen.pose_given, seen.drop, true_pose, pose, seen.pose_error,
+                            choice, choice.grasp_world, g_obj, result.success, result.epsilon,
                             result.reason, result, t)
+
+    def attempt(self, density, seed: int, *, pose_given: bool = False) -> RobotAttempt:
+        """Drop, (scan, estimate,) choose and execute; see the module doc."""
+        return self.act(density, self.perceive(seed, pose_given=pose_given), seed=_derived(seed, 3))
+
+
+@dataclass(frozen=True)
+class Perception:
+    """Steps 1–3 of an attempt: the drop, the believed pose ``object_pose`` (object → world)
+    and its error ``(metres, radians)`` from the truth, wall ``seconds`` per phase."""
+
+    seed: int
+    pose_given: bool
+    drop: DropResult
+    object_pose: np.ndarray
+    pose_error: tuple
+    seconds: dict
 
 
 def _derived(seed: int, stream: int) -> int:

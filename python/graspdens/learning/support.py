@@ -1,0 +1,223 @@
+"""Pose estimation of an object resting on a known table: the support-plane prior (SPEC §10).
+
+In the robot scenario the object lies on the table top, the plane ``z = 0`` of the world frame
+(or of a fitted table frame). A pose the object cannot have while resting there — floating
+above the table, sunk into it — is not worth considering, whatever the scan says; and when the
+object is known to *stand* (the default drop releases it upright, so it settles on its base)
+its pose has three degrees of freedom, ``(x, y, yaw)``, instead of six. The priors:
+
+* ``"none"`` — the search's own best pose (:func:`graspdens.estimate_pose`);
+* ``"plane"`` — every candidate of the search (chains' bests and verified point-pair
+  hypotheses, :attr:`PoseEstimate.chains`) is moved vertically so that the model's lowest
+  vertex lies on the table; candidates that had to move by more than ``gap`` are dropped
+  (unless all would be); the rest are re-ranked by segment-coverage verification
+  (:func:`graspdens.pose.pose_verification`);
+* ``"upright"`` — as ``"plane"``, after turning each candidate upright: its rotation ``R``
+  becomes ``R' = Δ·R`` with ``Δ`` the smallest rotation taking the object's axis ``R·e_z`` to
+  world ``+z``, about the centroid ``c`` of the model particles (which stays where the scan put
+  it: ``t' = t + R·c − R'·c``). Each upright candidate is then turned about the vertical
+  through its centroid in ``yaw_steps`` equal steps (default 36, 10°) and every turned copy is
+  verified: a mug's handle seen at one side is found even when the search had locked on the
+  body the other way round. The best is polished by a local grid (yaw ± half a step, x, y ±
+  one voxel) and scored again.
+
+Verification scores what the scan supports, so under the prior a mug whose handle is hidden
+stays ambiguous in yaw; free-space reasoning (the sensor ``viewpoint``, passed through to the
+search and used by its scoring) rules out the poses that would put the handle where the camera
+saw empty space.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..conventions import matrix_from_quat, quat_from_matrix
+
+__all__ = ["SUPPORT_PRIORS", "TablePoseEstimate", "estimate_pose_on_table", "upright", "onto_table",
+           "FreeSpace"]
+
+#: Accepted values of the ``prior`` argument (module doc).
+SUPPORT_PRIORS = ("none", "plane", "upright")
+
+
+@dataclass(frozen=True)
+class TablePoseEstimate:
+    """``pose`` ``(7,)`` object → table frame; ``verification`` its segment-coverage score;
+    ``search`` the underlying :class:`~graspdens.PoseEstimate`; ``prior`` used;
+    ``candidates`` how many poses were verified."""
+
+    pose: np.ndarray
+    verification: float
+    search: object
+    prior: str
+    candidates: int
+
+
+def _rot_z(angle: float) -> np.ndarray:
+    c, s = math.cos(angle), math.sin(angle)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _pose(r: np.ndarray, t: np.ndarray) -> np.ndarray:
+    q = quat_from_matrix(r)
+    q = q / np.linalg.norm(q)
+    return np.concatenate([t, q if q[0] >= 0 else -q])
+
+
+def upright(pose, centre) -> np.ndarray:
+    """``pose`` (object → table) turned so that the object's +z is the table's +z, by the
+    smallest rotation, about the object point ``centre`` (object frame; it keeps its position)."""
+    p = np.asarray(pose, dtype=np.float64)
+    r = matrix_from_quat(p[3:])
+    a = r[:, 2]
+    axis = np.cross(a, [0.0, 0.0, 1.0])
+    s, c = np.linalg.norm(axis), float(a[2])
+    if s < 1e-12:
+        delta = np.eye(3) if c > 0 else np.diag([1.0, -1.0, -1.0])   # upside down: half turn about x
+    else:
+        k = axis / s
+        kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+        ang = math.atan2(s, c)
+        delta = np.eye(3) + math.sin(ang) * kx + (1 - math.cos(ang)) * kx @ kx
+    r2 = delta @ r
+    centre = np.asarray(centre, dtype=np.float64)
+    return _pose(r2, p[:3] + r @ centre - r2 @ centre)
+
+
+def onto_table(pose, vertices) -> tuple[np.ndarray, float]:
+    """``pose`` moved along the table normal so that the lowest of ``vertices`` (object frame,
+    ``(n, 3)``) lies on ``z = 0``: ``(pose, signed move in metres)``."""
+    p = np.asarray(pose, dtype=np.float64).copy()
+    low = float((vertices @ matrix_from_quat(p[3:]).T)[:, 2].min() + p[2])
+    p[2] -= low
+    return p, -low
+
+
+class FreeSpace:
+    """What the sensor saw empty: model points a scan's rays pass *through*.
+
+    ``points`` ``(n, 3)`` the whole scan (table included: it is what lies behind the object),
+    ``viewpoint`` ``(3,)`` the sensor, same frame. A model point ``p`` facing the sensor
+    (normal · (viewpoint − p) > 0) is *in free space* when the scan ray nearest in direction to
+    ``p`` (within 1.5 × the scan's median angular spacing) hit something farther than
+    ``|p − viewpoint| + tolerance``: the sensor looked through where the model says a surface
+    is. Rays with no return near ``p``'s direction say nothing. This is the scoring penalty of
+    the pose search's free-space reasoning, recomputed here so that re-ranked candidates keep it.
+    """
+
+    def __init__(self, points, viewpoint, *, tolerance: float):
+        from scipy.spatial import cKDTree
+
+        pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        self.viewpoint = np.asarray(viewpoint, dtype=np.float64).reshape(3)
+        d = pts - self.viewpoint
+        self.range = np.linalg.norm(d, axis=1)
+        if len(pts) < 2 or not np.all(self.range > 0):
+            raise ValueError("FreeSpace needs at least two scan points away from the viewpoint")
+        u = d / self.range[:, None]
+        self.tree = cKDTree(u)
+        nn, _ = self.tree.query(u, k=2)
+        self.spacing = float(np.median(nn[:, 1]))
+        self.tolerance = float(tolerance)
+
+    def fraction(self, poses, particles) -> np.ndarray:
+        """``(m,)`` fraction of ``particles`` ``(k, 6)`` (object frame, point and normal) that lie
+        in free space at each pose ``(m, 7)`` (object → scan frame)."""
+        poses = np.asarray(poses, dtype=np.float64).reshape(-1, 7)
+        r = matrix_from_quat(poses[:, 3:])                               # (m, 3, 3)
+        p = np.einsum("mij,kj->mki", r, particles[:, :3]) + poses[:, None, :3]
+        n = np.einsum("mij,kj->mki", r, particles[:, 3:6])
+        v = p - self.viewpoint
+        dist = np.linalg.norm(v, axis=2)
+        u = v / dist[..., None]
+        facing = np.einsum("mki,mki->mk", n, -u) > 0
+        gap, idx = self.tree.query(u.reshape(-1, 3), distance_upper_bound=1.5 * self.spacing)
+        hit = np.isfinite(gap).reshape(dist.shape)
+        far = np.zeros_like(hit)
+        far[hit] = self.range[idx.reshape(dist.shape)[hit]] > dist[hit] + self.tolerance
+        return (facing & far).sum(axis=1) / particles.shape[0]
+
+
+def _turned(pose: np.ndarray, centre: np.ndarray, angles: np.ndarray) -> np.ndarray:
+    """Copies of ``pose`` turned about the vertical through the object point ``centre``."""
+    r = matrix_from_quat(pose[3:])
+    c_world = pose[:3] + r @ centre
+    out = []
+    for a in angles:
+        rz = _rot_z(float(a))
+        r2 = rz @ r
+        out.append(_pose(r2, c_world - r2 @ centre))
+    return np.array(out)
+
+
+def estimate_pose_on_table(model, scene, vertices, *, prior: str = "upright", chains: int = 8,
+                           seed: int = 0, viewpoint=None, scan_points=None, gap: float | None = None,
+                           yaw_steps: int = 36, voxel: float | None = None) -> TablePoseEstimate:
+    """Pose of ``model`` (object frame) in ``scene`` (table frame, table top ``z = 0``) under a
+    support prior (module doc).
+
+    ``vertices`` ``(n, 3)`` the object's vertices (object frame) for its lowest point;
+    ``viewpoint`` the sensor position (table frame) for free-space reasoning, and with it
+    ``scan_points`` ``(n, 3)`` the raw scan (table included): candidates are then ranked by
+    ``V − F``, verification minus the fraction of model particles in free space
+    (:class:`FreeSpace`); ``gap`` (m) the
+    largest vertical correction a ``"plane"``/``"upright"`` candidate may need (default a tenth
+    of the model's diameter); ``voxel`` (m) the polish grid's step (default diameter / 40).
+    """
+    from ..pose import estimate_pose, pose_verification
+
+    if prior not in SUPPORT_PRIORS:
+        raise ValueError(f"prior must be one of {SUPPORT_PRIORS}, got {prior!r}")
+    if isinstance(yaw_steps, bool) or not isinstance(yaw_steps, (int, np.integer)) or not 1 <= yaw_steps <= 3600:
+        raise ValueError(f"yaw_steps must be an int within [1, 3600], got {yaw_steps!r}")
+    vertices = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
+    kw = {} if viewpoint is None else {"viewpoint": viewpoint}
+    est = estimate_pose(model, scene, chains=chains, seed=seed, **kw)
+    if prior == "none":
+        return TablePoseEstimate(est.pose.copy(), est.verification, est, prior, len(est.chains))
+    pts = model.particles[:, :3]
+    centre = pts.mean(axis=0)
+    diameter = float(np.linalg.norm(pts.max(axis=0) - pts.min(axis=0)))
+    gap = 0.1 * diameter if gap is None else float(gap)
+    step = diameter / 40 if voxel is None else float(voxel)
+    moved = []
+    for p in est.chains:
+        q = upright(p, centre) if prior == "upright" else p
+        q, dz = onto_table(q, vertices)
+        moved.append((abs(dz) <= gap, q))
+    kept = [q for ok, q in moved if ok] or [q for _, q in moved]
+    cands = np.array(kept)
+    if prior == "upright" and yaw_steps > 1:
+        angles = 2 * math.pi * np.arange(yaw_steps) / yaw_steps
+        cands = np.concatenate([_turned(q, centre, angles) for q in kept])
+    sub = model.particles[:: max(1, len(model.particles) // 500)]
+    free = None
+    if viewpoint is not None and scan_points is not None:
+        free = FreeSpace(scan_points, viewpoint, tolerance=3 * step)
+
+    def score(poses):
+        v = pose_verification(model, scene, poses)
+        return v if free is None else v - free.fraction(poses, sub)
+
+    v = score(cands)
+    best = cands[int(np.argmax(v))]
+    n = len(cands)
+    if prior == "upright":
+        half = math.pi / max(yaw_steps, 1)
+        grid = []
+        for a in np.linspace(-half, half, 5):
+            for dx in (-step, 0.0, step):
+                for dy in (-step, 0.0, step):
+                    g = _turned(best, centre, [a])[0]
+                    g[:2] += (dx, dy)
+                    grid.append(g)
+        grid = np.array(grid)
+        vg = score(grid)
+        n += len(grid)
+        if vg.max() > v.max():
+            best = grid[int(np.argmax(vg))]
+            v = vg
+    return TablePoseEstimate(best, float(v.max()), est, prior, n)
