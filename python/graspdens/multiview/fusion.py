@@ -103,6 +103,7 @@ class _View:
     fine_normals: NDArray[np.float64] = None
     density: R3S2Density = None        # voxel model, pose-search input
     pose: NDArray[np.float64] | None = None  # 4 x 4 view -> model
+    rays: tuple | None = None          # cache of _ray_tree
 
 
 def _view_arrays(view, i: int):
@@ -157,25 +158,44 @@ def _moved(m, pts, nrm):
     return pts @ m[:3, :3].T + m[:3, 3], nrm @ m[:3, :3].T
 
 
+def _ray_tree(view: _View):
+    """The view's measured surface as rays: a kd-tree of unit directions from its sensor, the
+    ranges, and the angular radius of half a voxel at the median range (cached on the view)."""
+    if view.rays is None:
+        rel = view.points - view.sensor
+        rng_v = np.linalg.norm(rel, axis=1)
+        view.rays = (cKDTree(rel / rng_v[:, None]), rng_v, float(np.median(rng_v)))
+    return view.rays
+
+
 def _free_space(view: _View, m, model_pts, voxel) -> float:
-    """Fraction of the model points inside the view's ray field that lie > 2 voxels in front of
-    the surface the view measured along (nearly) the same ray: the sensor saw through them."""
+    """Fraction of ``model_pts`` (model frame) inside ``view``'s ray field (``m``: view → model)
+    that lie > 2 voxels in front of the surface the view measured along the four nearest rays
+    (within one voxel at the median range): the view's sensor saw through them."""
+    tree, rng_v, median = _ray_tree(view)
     inv = np.linalg.inv(m)
     local = model_pts @ inv[:3, :3].T + inv[:3, 3] - view.sensor
-    rel = view.points - view.sensor
-    rng_v = np.linalg.norm(rel, axis=1)
     rng_m = np.linalg.norm(local, axis=1)
     ok = rng_m > 0
     local, rng_m = local[ok], rng_m[ok]
-    tree = cKDTree(rel / rng_v[:, None])
-    # A ray's angular neighbourhood: half a voxel at the view's median range.
-    radius = 0.5 * voxel / float(np.median(rng_v))
-    dist, idx = tree.query(local / rng_m[:, None], distance_upper_bound=radius)
-    inside = np.isfinite(dist)
+    dist, idx = tree.query(local / rng_m[:, None], k=4, distance_upper_bound=voxel / median)
+    inside = np.isfinite(dist).all(axis=1)
     if not inside.any():
         return 0.0
-    in_front = rng_m[inside] < rng_v[idx[inside]] - 2.0 * voxel
-    return float(in_front.mean())
+    # In front of all four neighbouring rays' measurements: a point beside a depth
+    # discontinuity (a silhouette, a rim) has a near neighbour and is not counted.
+    nearest_surface = rng_v[idx[inside]].min(axis=1)
+    return float((rng_m[inside] < nearest_surface - 2.0 * voxel).mean())
+
+
+def _conflict(view: _View, m, fused: "_Fused", model_pts) -> float:
+    """Free-space conflict both ways: model points the new view saw through, and the new view's
+    points (placed by ``m``) that some fused view saw through; the worst of them."""
+    worst = _free_space(view, m, model_pts, fused.voxel)
+    placed = view.fine @ m[:3, :3].T + m[:3, 3]
+    for member in fused.members:
+        worst = max(worst, _free_space(member, member.pose, placed, fused.voxel))
+    return worst
 
 
 def _fit(view: _View, m, tree, model_pts, model_nrm, voxel):
@@ -217,7 +237,7 @@ class _Fused:
         return fine, fine_n, cKDTree(fine)
 
 
-def _align(view: _View, fused: _Fused, target, seed, candidates, settings):
+def _align(view: _View, fused: _Fused, target, seed, candidates, settings, limits):
     """Best pose (4 x 4 view -> model) among the pose search's candidates after ICP, and its fit."""
     from .. import visual
     from ..pose import estimate_pose
@@ -226,28 +246,33 @@ def _align(view: _View, fused: _Fused, target, seed, candidates, settings):
     model_pts, model_nrm = fused.cloud()
     scene = visual.surface_model(model_pts, model_nrm, voxel=fused.voxel, appearance=False)
     est = estimate_pose(view.density, scene, seed=seed, **settings)
-    # Screen the candidates with one wide ICP pass, then polish the best one: wide pairs
-    # converge from afar, narrow ones are precise.
-    best = None
+    # Screen the candidates with one wide ICP pass (wide pairs converge from afar), then polish
+    # them best first with narrow passes (precise) until one passes the whole fit test.
+    screened = []
     for pose in est.chains[:candidates]:
         m = icp_point_to_plane(view.fine, view.fine_normals, fine, fine_n, matrix_from_pose(pose),
                                max_distance=2.0 * fused.voxel, iterations=15, tree=tree).matrix
         overlap, rms = _fit(view, m, tree, fine, fine_n, fused.voxel)
-        key = overlap - rms / fused.voxel  # more overlap, then tighter
-        if best is None or key > best[0]:
-            best = (key, m)
-    m = best[1]
-    for dmax in (1.0, 0.5):
-        m = icp_point_to_plane(view.fine, view.fine_normals, fine, fine_n, m,
-                               max_distance=dmax * fused.voxel, tree=tree).matrix
-    overlap, rms = _fit(view, m, tree, fine, fine_n, fused.voxel)
-    free = _free_space(view, m, fine, fused.voxel)
-    return m, overlap, rms, free
+        screened.append((overlap - rms / fused.voxel, m))  # more overlap, then tighter
+    screened.sort(key=lambda c: -c[0])
+    best = None
+    for _, m in screened[:max(1, candidates // 2)]:
+        for dmax in (1.0, 0.5):
+            m = icp_point_to_plane(view.fine, view.fine_normals, fine, fine_n, m,
+                                   max_distance=dmax * fused.voxel, tree=tree).matrix
+        overlap, rms = _fit(view, m, tree, fine, fine_n, fused.voxel)
+        free = _conflict(view, m, fused, fine)
+        fits = overlap >= limits[0] and rms <= limits[1] and free <= limits[2]
+        if best is None or (fits and not best[-1]):
+            best = (m, overlap, rms, free, fits)
+        if fits:
+            break
+    return best[:4]
 
 
 def learn_model(views, *, voxel: float | None = None, viewpoints=None, seed: int = 0,
                 min_overlap: float = MIN_OVERLAP, max_rms: float | None = None,
-                max_free_space: float = MAX_FREE_SPACE, refine_rounds: int = 2, candidates: int = 4,
+                max_free_space: float = MAX_FREE_SPACE, refine_rounds: int = 2, candidates: int = 8,
                 k: int = 16, appearance=None, **pose_settings) -> LearnedModel:
     """Fuse partial views of one object, relative poses unknown, into one surface model.
 
@@ -261,7 +286,8 @@ def learn_model(views, *, voxel: float | None = None, viewpoints=None, seed: int
         min_overlap, max_rms, max_free_space: the fit test (module docstring); ``max_rms``
             defaults to ``0.35 · voxel``.
         refine_rounds: final leave-one-out ICP rounds over all fused views.
-        candidates: pose-search candidates refined by ICP per alignment.
+        candidates: pose-search candidates screened by ICP per alignment (the better half is
+            polished and tested, best first).
         appearance: ``None`` — the views' colours when every fused view has them; ``False`` —
             a colour-blind model.
         pose_settings: passed to :func:`graspdens.estimate_pose` (e.g. ``chains=``).
@@ -301,7 +327,8 @@ def learn_model(views, *, voxel: float | None = None, viewpoints=None, seed: int
         for view in list(pending):
             attempts[view.index] += 1
             s = (seed * 1_000_003 + view.index * 7919 + attempts[view.index]) % 2**63
-            m, overlap, rms, free = _align(view, fused, target, s, candidates, pose_settings)
+            m, overlap, rms, free = _align(view, fused, target, s, candidates, pose_settings,
+                                           (min_overlap, rms_limit, max_free_space))
             last[view.index] = (overlap, rms, free)
             if overlap >= min_overlap and rms <= rms_limit and free <= max_free_space:
                 view.pose = m
