@@ -155,7 +155,8 @@ def _turned(pose: np.ndarray, centre: np.ndarray, angles: np.ndarray) -> np.ndar
 
 def estimate_pose_on_table(model, scene, vertices, *, prior: str = "upright", chains: int = 8,
                            seed: int = 0, viewpoint=None, scan_points=None, gap: float | None = None,
-                           yaw_steps: int = 36, voxel: float | None = None) -> TablePoseEstimate:
+                           yaw_steps: int = 36, voxel: float | None = None,
+                           n_sites: int = 3) -> TablePoseEstimate:
     """Pose of ``model`` (object frame) in ``scene`` (table frame, table top ``z = 0``) under a
     support prior (module doc).
 
@@ -190,9 +191,6 @@ def estimate_pose_on_table(model, scene, vertices, *, prior: str = "upright", ch
         moved.append((abs(dz) <= gap, q))
     kept = [q for ok, q in moved if ok] or [q for _, q in moved]
     cands = np.array(kept)
-    if prior == "upright" and yaw_steps > 1:
-        angles = 2 * math.pi * np.arange(yaw_steps) / yaw_steps
-        cands = np.concatenate([_turned(q, centre, angles) for q in kept])
     sub = model.particles[:: max(1, len(model.particles) // 500)]
     free = None
     if viewpoint is not None and scan_points is not None:
@@ -203,21 +201,82 @@ def estimate_pose_on_table(model, scene, vertices, *, prior: str = "upright", ch
         return v if free is None else v - free.fraction(poses, sub)
 
     v = score(cands)
-    best = cands[int(np.argmax(v))]
-    n = len(cands)
-    if prior == "upright":
-        half = math.pi / max(yaw_steps, 1)
-        grid = []
-        for a in np.linspace(-half, half, 5):
-            for dx in (-step, 0.0, step):
-                for dy in (-step, 0.0, step):
-                    g = _turned(best, centre, [a])[0]
-                    g[:2] += (dx, dy)
-                    grid.append(g)
-        grid = np.array(grid)
-        vg = score(grid)
+    order = np.argsort(-v, kind="stable")
+    if prior != "upright" or yaw_steps == 1:
+        return TablePoseEstimate(cands[order[0]], float(v[order[0]]), est, prior, len(cands))
+
+    # Upright: sweep yaw (about the base centre) and x, y at the best few distinct places, by
+    # how well each pose explains the scene around it (ExplainedScene), then polish.
+    low = vertices[:, 2].min()
+    pivot = vertices[vertices[:, 2] <= low + 1e-3].mean(axis=0)
+    explained = ExplainedScene(model, scene, tau=1.5 * step, delta=0.2 * diameter)
+    sites: list[np.ndarray] = []
+    for i in order:
+        if all(np.linalg.norm(cands[i][:2] - q[:2]) > 0.25 * diameter for q in sites):
+            sites.append(cands[i])
+        if len(sites) == n_sites:
+            break
+    angles = 2 * math.pi * np.arange(yaw_steps) / yaw_steps
+    shifts = np.arange(-2, 3) * step
+    finals, n = [], len(cands)
+    for q in sites:
+        grid = _grid(_turned(q, pivot, angles), shifts)
+        t = explained.score(grid)
         n += len(grid)
-        if vg.max() > v.max():
-            best = grid[int(np.argmax(vg))]
-            v = vg
-    return TablePoseEstimate(best, float(v.max()), est, prior, n)
+        b = grid[int(np.argmax(t))]
+        fine = _grid(_turned(b, pivot, np.linspace(-0.5, 0.5, 5) * (2 * math.pi / yaw_steps)), shifts / 2)
+        tf = explained.score(fine)
+        n += len(fine)
+        finals.append(fine[int(np.argmax(tf))] if tf.max() >= t.max() else b)
+    finals = np.array(finals)
+    total = explained.score(finals) + score(finals)
+    k = int(np.argmax(total))
+    return TablePoseEstimate(finals[k], float(total[k]), est, prior, n)
+
+
+def _grid(poses: np.ndarray, shifts: np.ndarray) -> np.ndarray:
+    """Every pose shifted by every (dx, dy) of ``shifts × shifts`` (m)."""
+    dx, dy = np.meshgrid(shifts, shifts)
+    d = np.c_[dx.ravel(), dy.ravel(), np.zeros(dx.size)]
+    out = np.repeat(poses, len(d), axis=0)
+    out[:, :3] += np.tile(d, (len(poses), 1))
+    return out
+
+
+class ExplainedScene:
+    """How well a pose explains the scene *around* the object: with ``E`` the scene particles
+    within ``tau`` of the moved model and ``U`` those farther than ``tau`` but within ``delta``,
+    ``T = (E − U) / (E + U)`` (−1 when nothing is near). It is the scene → model side that
+    model-coverage scores lack: a mug turned the wrong way leaves its seen handle unexplained
+    (in ``U``), while the handle it puts where nothing was seen costs the coverage score almost
+    nothing (≈ 1.5 % of the model particles; at the true position, coverage varies by ± 0.01
+    over all yaws). Computed with a k-d tree of the model in its own frame and the scene
+    particles moved into it."""
+
+    def __init__(self, model, scene, *, tau: float, delta: float):
+        from scipy.spatial import cKDTree
+
+        pts = model.particles[:, :3]
+        self.tree = cKDTree(pts)
+        self.radius = float(np.linalg.norm(pts - pts.mean(axis=0), axis=1).max())
+        self.centre = pts.mean(axis=0)
+        self.scene = np.asarray(scene.particles[:, :3], dtype=np.float64)
+        self.tau, self.delta = float(tau), float(delta)
+
+    def score(self, poses) -> np.ndarray:
+        poses = np.asarray(poses, dtype=np.float64).reshape(-1, 7)
+        r = matrix_from_quat(poses[:, 3:])
+        centres = poses[:, :3] + r @ self.centre
+        reach = self.radius + self.delta
+        # Scene particles that can be near any of the poses (one prefilter for the batch).
+        lo, hi = centres.min(axis=0) - reach, centres.max(axis=0) + reach
+        near = self.scene[np.all((self.scene >= lo) & (self.scene <= hi), axis=1)]
+        out = np.full(len(poses), -1.0)
+        for i, (p, rot) in enumerate(zip(poses, r)):
+            local = (near - p[:3]) @ rot                 # into the object frame: Rᵀ (x − t)
+            d, _ = self.tree.query(local, distance_upper_bound=self.delta)
+            e = int((d <= self.tau).sum())
+            u = int(np.isfinite(d).sum()) - e
+            if e + u:
+                out[i] = (e - u) / (e + u)
+        return out
