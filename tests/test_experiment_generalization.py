@@ -138,9 +138,10 @@ def test_another_configuration_is_refused(tiny_run):
     (dict(comparison_bandwidths=(float("nan"), 0.3)), "comparison_bandwidths"),
     (dict(execution_bandwidths=(0.001, 4.0)), "execution_bandwidths"),
     (dict(seed=-1), "seed"),
+    (dict(snap="yes"), "snap"),
 ])
 def test_bad_configuration_is_rejected(bad, match):
-    with pytest.raises(ValueError, match=match):
+    with pytest.raises((ValueError, TypeError), match=match):
         GeneralizationConfig(**bad)
 
 
@@ -160,3 +161,54 @@ def test_command_line(tmp_path, capsys):
     assert (args.parts, args.trials, args.rounds, args.seed) == (7, 900, gen_mod.DEFAULT_ROUNDS, 0)
     assert args.func(args) == 2  # two objects: a precise error, no traceback
     assert "at least 3" in capsys.readouterr().err
+
+
+def _plane_model(n=400, seed=0):
+    """Visual model of the plane z = 0 (outward normal +z), 10 cm square."""
+    rng = np.random.default_rng(seed)
+    pts = np.c_[rng.uniform(-0.05, 0.05, (n, 2)), np.zeros(n)]
+    return gd.R3S2Density(np.c_[pts, np.tile([0.0, 0.0, 1.0], (n, 1))], position_bandwidth=0.003,
+                          orientation_bandwidth=0.3)
+
+
+def test_snap_turns_the_approach_onto_the_normal_by_the_smallest_rotation():
+    from scipy.spatial.transform import Rotation
+
+    from graspdens.conventions import matrix_from_quat, quat_from_matrix
+    from graspdens.experiments.snap import snap_to_surface
+
+    rng = np.random.default_rng(1)
+    down = Rotation.from_euler("x", np.pi)  # approach +z of the hand → −z of the object
+    tilt = Rotation.from_rotvec(rng.normal(size=(50, 3)) * 0.3)
+    rot = (tilt * down * Rotation.from_euler("z", rng.uniform(0, 2 * np.pi, (50, 1)))).as_matrix()
+    grasps = np.c_[rng.uniform(-0.03, 0.03, (50, 2)), rng.uniform(0.0, 0.01, 50), quat_from_matrix(rot)]
+    out = snap_to_surface(grasps, _plane_model())
+    new = matrix_from_quat(out[:, 3:])
+    np.testing.assert_allclose(new[:, :, 2], np.tile([0.0, 0.0, -1.0], (50, 1)), atol=1e-9)
+    # Palm at the grasp's own height clipped to the 1–4 mm stand-off, above the nearest particle.
+    np.testing.assert_allclose(out[:, 2], np.clip(grasps[:, 2], 0.001, 0.004), atol=1e-12)
+    assert np.max(np.linalg.norm(out[:, :2] - grasps[:, :2], axis=1)) < 0.01
+    # Smallest rotation: its axis is perpendicular to the old approach, its angle the tilt.
+    delta = Rotation.from_matrix(new @ np.transpose(rot, (0, 2, 1))).as_rotvec()
+    old_z = rot[:, :, 2]
+    angle = np.arccos(np.clip(-old_z[:, 2], -1, 1))
+    np.testing.assert_allclose(np.linalg.norm(delta, axis=1), angle, atol=1e-9)
+    np.testing.assert_allclose(np.einsum("ij,ij->i", delta, old_z), 0.0, atol=1e-9)
+
+
+def test_snap_keeps_a_flush_grasp_and_rejects_bad_input():
+    from graspdens.experiments.snap import snap_to_surface, snapped_density
+
+    model = _plane_model()
+    flush = np.array([[0.01, 0.0, 0.002, 0.0, 1.0, 0.0, 0.0]])  # 180° about x: approach −z
+    out = snap_to_surface(flush, model)
+    np.testing.assert_allclose(out[0, 2:], flush[0, 2:], atol=1e-12)
+    with pytest.raises(ValueError, match="shape"):
+        snap_to_surface(np.zeros((3, 6)), model)
+    with pytest.raises(ValueError):
+        snap_to_surface([[0, 0, 0, 2.0, 0, 0, 0]], model)
+    with pytest.raises(TypeError):
+        snapped_density(model, model)
+    d = snapped_density(gd.SE3Density(np.repeat(flush, 3, axis=0), position_bandwidth=0.001,
+                                      orientation_bandwidth=0.01), model)
+    assert (len(d), d.position_bandwidth, d.orientation_bandwidth) == (3, 0.001, 0.01)

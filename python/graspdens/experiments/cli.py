@@ -36,6 +36,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help=f"candidate parts per leave-one-out library (default {DEFAULT_PARTS}; thesis 100)")
     g.add_argument("--objects", nargs="+", default=list(DEFAULT_OBJECTS),
                    help=f"at least 3 objects (default: {' '.join(DEFAULT_OBJECTS)})")
+    g.add_argument("--snap", action="store_true",
+                   help="settle the transferred grasps on the novel object's surface (beyond the thesis)")
     g.add_argument("--seed", type=int, default=0)
     g.add_argument("--workers", type=int, default=None, help="trial processes (default: one per core)")
     g.add_argument("--no-progress", action="store_true", help="no progress output")
@@ -49,7 +51,7 @@ def run_generalization_command(args) -> int:
 
     try:
         res = run_generalization(args.out, trials=args.trials, rounds=args.rounds, evaluation=args.evaluation,
-                                 parts=args.parts, objects=tuple(args.objects), seed=args.seed,
+                                 parts=args.parts, objects=tuple(args.objects), seed=args.seed, snap=args.snap,
                                  workers=args.workers, progress=not args.no_progress)
     except (ValueError, TypeError, FileNotFoundError, NotADirectoryError, RunConfigError, RuntimeError) as exc:
         print(f"graspdens experiment generalization: error: {exc}", file=sys.stderr)

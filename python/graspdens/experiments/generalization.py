@@ -10,7 +10,8 @@ iii. ``parts`` candidate parts cut from ``L`` (Section 5.3.1), each scored by it
      ``m(p, L)`` (Eq. 5.6, ``c = 5``);
 iv.  the part of highest generality (``k = 1``);
 v.   ``o``'s generalisation-based initial density from it (Eq. 5.7 = Eq. 5.4 with one part), with
-     the *execution* bandwidths (the source object's learned kernels);
+     the *execution* bandwidths (the source object's learned kernels); optionally (``snap``, beyond
+     the thesis) its grasps settled on ``o``'s surface (:mod:`.snap`);
 vi.  an exploration of ``o`` from that density.
 
 The success rates compared (Table 5.3) are those of the trials drawn from each initial density:
@@ -51,6 +52,7 @@ from ..learning.parts import LearnedObject, Part, candidate_parts
 from ..learning.session import learn
 from ..learning.store import RunConfigError, atomic_write_text
 from ..learning.transfer import DEFAULT_C
+from .snap import snapped_density
 
 __all__ = ["DEFAULT_OBJECTS", "DEFAULT_PARTS", "DEFAULT_TRIALS", "DEFAULT_ROUNDS", "DEFAULT_EVALUATION",
            "COMPARISON_BANDWIDTHS", "GeneralizationConfig", "GeneralizationResult", "ObjectRun",
@@ -84,6 +86,8 @@ class GeneralizationConfig:
     kernels of the selected part's source object. ``density_particles``: particles of that
     density. ``score_options``: keyword arguments of
     :func:`~graspdens.learning.generality.part_object_score` (sample sizes of the estimators).
+    ``snap``: settle the transferred grasps on the novel object's surface
+    (:func:`~.snap.snapped_density`; an extension, not the thesis' method).
     """
 
     objects: tuple[str, ...] = DEFAULT_OBJECTS
@@ -98,6 +102,7 @@ class GeneralizationConfig:
     execution_bandwidths: tuple[float, float] | None = None
     density_particles: int = 2000
     score_options: Mapping[str, int | float] = field(default_factory=dict)
+    snap: bool = False
 
     def __post_init__(self) -> None:
         objs = (self.objects,) if isinstance(self.objects, str) else tuple(self.objects)
@@ -131,6 +136,9 @@ class GeneralizationConfig:
                 raise ValueError(f"{name} must be (0 < σ_t ≤ 1 m, 0 < σ_r ≤ π rad), got {bw!r}")
             object.__setattr__(self, name, (t, r))
         object.__setattr__(self, "score_options", dict(self.score_options))
+        if not isinstance(self.snap, (bool, np.bool_)):
+            raise TypeError(f"snap must be a bool, got {type(self.snap).__name__}")
+        object.__setattr__(self, "snap", bool(self.snap))
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -379,7 +387,8 @@ def run_generalization(out: str | os.PathLike[str], config: GeneralizationConfig
                                     seed=_derived(cfg.seed, _key(novel), 5))
             et, er = cfg.execution_bandwidths or (runs[chosen[0].source].learned.position_bandwidth,
                                                   runs[chosen[0].source].learned.orientation_bandwidth)
-            return h.with_bandwidths(position_bandwidth=et, orientation_bandwidth=er)
+            h = h.with_bandwidths(position_bandwidth=et, orientation_bandwidth=er)
+            return snapped_density(h, visual[novel]) if cfg.snap else h
 
         run.generalization_initial = _cached_density(root / novel / "generalization_initial.npz", make)
         # (vi) exploration from it.
