@@ -10,12 +10,13 @@
 //! exactly as before.
 
 use crate::appearance::{self, Appearance, ColourPair};
-use crate::kdtree::KdTree;
+use crate::cell_grid::CellGrid;
 use crate::kernel::{Kernel, KernelKind};
 use crate::manifold::{Direction, Orientation, Quaternion};
 use crate::parallel;
 use crate::rng::Rng;
 use crate::rotation::{Pose, Vec3};
+use crate::truncated_sum;
 use rayon::prelude::*;
 use std::sync::OnceLock;
 
@@ -53,11 +54,11 @@ impl EvalMethod {
     }
 }
 
-/// Particles in kd-tree order, structure-of-arrays, for cache-friendly radius queries whose inner
-/// loop the compiler vectorises.
+/// Particles in grid order, structure-of-arrays, for cache-friendly radius queries whose inner
+/// loop the compiler vectorises (see [`crate::truncated_sum`]).
 #[derive(Debug, Clone)]
 struct TreeView {
-    tree: KdTree,
+    grid: CellGrid,
     weights: Vec<f64>,
     /// Columns x, y, z, then four orientation components (the fourth zero on S²).
     columns: Vec<Vec<f64>>,
@@ -210,8 +211,10 @@ impl<O: Orientation> Density<O> {
 
     fn tree_view(&self) -> &TreeView {
         self.tree.get_or_init(|| {
-            let tree = KdTree::build(&self.positions);
-            let order = tree.order();
+            // Cells sized for the kernel's support: the view belongs to this kernel (a density
+            // with other bandwidths is a new density with its own view).
+            let grid = CellGrid::build(&self.positions, self.kernel.support_radius());
+            let order = grid.order();
             // x, y, z, then always four orientation columns (zeros in the fourth on S²), so the
             // query loops are branch-free.
             let mut columns = vec![Vec::with_capacity(order.len()); 7];
@@ -233,7 +236,7 @@ impl<O: Orientation> Density<O> {
                 weights: order.iter().map(|&i| self.weights[i as usize]).collect(),
                 columns,
                 colours,
-                tree,
+                grid,
             }
         })
     }
@@ -274,51 +277,21 @@ impl<O: Orientation> Density<O> {
         let mut sum = 0.0;
         match k.kind {
             KernelKind::Gaussian => {
-                // Two passes per leaf: exponents of every candidate (branch-free, vectorised over
-                // the columns), then exponentials of the few kept. The truncation test on the
-                // exponent also rejects points outside the ball: there −d²/(2σ²) < −c²/2.
-                let min_e = k.min_exponent();
                 let mut ob = [0.0; 4];
                 O::write(o, &mut ob);
                 let c = &view.columns;
-                let mut e = [0.0f64; crate::kdtree::LEAF_SIZE];
-                let mut a = [0.0f64; crate::kdtree::LEAF_SIZE];
-                view.tree.for_each_leaf_near(p, r2, |leaf_start, leaf_end| {
-                    // A leaf of identical points may exceed LEAF_SIZE: walk it in blocks.
-                    for start in (leaf_start..leaf_end).step_by(crate::kdtree::LEAF_SIZE) {
-                        let end = (start + crate::kdtree::LEAF_SIZE).min(leaf_end);
-                        let len = end - start;
-                        let (x, y, z) = (&c[0][start..end], &c[1][start..end], &c[2][start..end]);
-                        let (o0, o1, o2, o3) = (
-                            &c[3][start..end],
-                            &c[4][start..end],
-                            &c[5][start..end],
-                            &c[6][start..end],
-                        );
-                        let (e, a) = (&mut e[..len], &mut a[..len]);
-                        for j in 0..len {
-                            let d2 = (x[j] - p[0]).powi(2)
-                                + (y[j] - p[1]).powi(2)
-                                + (z[j] - p[2]).powi(2);
-                            let dot = o0[j] * ob[0] + o1[j] * ob[1] + o2[j] * ob[2] + o3[j] * ob[3];
-                            let aj = dot.abs().min(1.0);
-                            a[j] = aj;
-                            e[j] = k.gaussian_exponent(d2, aj);
-                        }
-                        for j in 0..len {
-                            if e[j] >= min_e {
-                                sum +=
-                                    view.weights[start + j] * k.gaussian_from_exponent(e[j], a[j]);
-                            }
-                        }
-                    }
-                });
+                let cols = truncated_sum::Columns {
+                    xyz: [&c[0], &c[1], &c[2]],
+                    orientation: [&c[3], &c[4], &c[5], &c[6]],
+                    weights: &view.weights,
+                };
+                sum = truncated_sum::gaussian(&view.grid, &cols, k, p, &ob);
             }
             KernelKind::Nuklei => {
                 let mut ob = [0.0; 4];
                 O::write(o, &mut ob);
                 let c = &view.columns;
-                view.tree.for_each_leaf_near(p, r2, |start, end| {
+                view.grid.for_each_range_near(p, r, |start, end| {
                     for i in start..end {
                         let d2 = (c[0][i] - p[0]).powi(2)
                             + (c[1][i] - p[1]).powi(2)
@@ -402,7 +375,7 @@ impl<O: Orientation> Density<O> {
         match k.kind {
             KernelKind::Gaussian => {
                 let min_e = k.min_exponent();
-                view.tree.for_each_leaf_near(p, r2, |start, end| {
+                view.grid.for_each_range_near(p, r, |start, end| {
                     for i in start..end {
                         let d2 = (c[0][i] - p[0]).powi(2)
                             + (c[1][i] - p[1]).powi(2)
@@ -418,7 +391,7 @@ impl<O: Orientation> Density<O> {
                 });
             }
             KernelKind::Nuklei => {
-                view.tree.for_each_leaf_near(p, r2, |start, end| {
+                view.grid.for_each_range_near(p, r, |start, end| {
                     for i in start..end {
                         let d2 = (c[0][i] - p[0]).powi(2)
                             + (c[1][i] - p[1]).powi(2)

@@ -15,21 +15,38 @@
 //!
 //! `κ` comes from the bandwidth angle `σ_r` (radians) as in [`Orientation::kappa_from_angle`].
 //!
-//! **Truncation (Eq. 2.21).** For kd-tree evaluation, the Gaussian kernel is set to zero where its
-//! exponent `−d²/(2σ_t²) − κ(1−a)` is below `−c²/2`, `c` the cutoff in position bandwidths;
-//! that zeroes every particle farther than `cσ_t` and those whose orientation is too far. Each
-//! dropped kernel is below `2e^{−c²/2}` and weights sum to one, so the unnormalised density is
-//! under-estimated by at most `2e^{−c²/2}` (default `c = 4`: 6.7e-4 of a kernel's peak value),
-//! times the normalising constant for normalised values: [`Kernel::truncation_bound`]. The
-//! Nuklei kernel has compact positional support `2σ_t` and is evaluated exactly.
+//! **Truncation (Eq. 2.21) — the accuracy knob.** For tree evaluation, the Gaussian kernel is
+//! set to zero where its exponent `−d²/(2σ_t²) − κ(1−a)` is below `−c²/2`, `c` the cutoff in
+//! bandwidths; that zeroes every particle farther than `cσ_t` and those whose orientation is too
+//! far. Each dropped kernel is below `2e^{−c²/2}` and weights sum to one, so the unnormalised
+//! density is under-estimated by at most `2e^{−c²/2}` of a kernel's peak value, times the
+//! normalising constant for normalised values: [`Kernel::truncation_bound`].
+//!
+//! The absolute bound says little where the density is small, since there many dropped tails add
+//! up against a small value. Measured relative error `(exact − tree)/exact`, worst over 80 000
+//! points where the density is ≥ 1 % of its maximum (10 000 SE(3) particles uniform in a 0.2 m
+//! cube, σ_t = 5 mm, σ_r = 0.3 rad; points drawn from the density and from its 1.5×, 2×, 3×
+//! wider versions):
+//!
+//! | cutoff c | absolute bound `2e^{−c²/2}` | worst relative error |
+//! |---|---|---|
+//! | 4   | 6.7e-4 | 5.7 % |
+//! | 4.5 | 8.0e-5 | 0.76 % |
+//! | 5 (default) | 7.5e-6 | 0.10 % |
+//! | 5.5 | 5.4e-7 | 0.01 % |
+//!
+//! The cost of a query grows with the ball of radius `cσ_t` it scans (≈ c³). The Nuklei kernel
+//! has compact positional support `2σ_t` and is evaluated exactly.
 
 use crate::manifold::Orientation;
 use crate::special::nuklei_fast_exp_neg;
 use std::f64::consts::PI;
 use std::marker::PhantomData;
 
-/// Default truncation cutoff of the Gaussian kernel, in position bandwidths.
-pub const DEFAULT_CUTOFF: f64 = 4.0;
+/// Default truncation cutoff of the Gaussian kernel, in bandwidths (see the module's accuracy
+/// table): the smallest of 4, 4.5, 5 that keeps the relative error ≤ 1 % wherever the density is
+/// ≥ 1 % of its maximum, with a tenfold margin.
+pub const DEFAULT_CUTOFF: f64 = 5.0;
 
 /// Which kernel family a density uses.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

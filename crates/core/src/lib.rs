@@ -13,6 +13,7 @@
 #[macro_use]
 pub mod error;
 pub mod appearance;
+pub mod cell_grid;
 pub mod correlation;
 pub mod density;
 pub mod icp;
@@ -27,6 +28,7 @@ pub mod ppf;
 pub mod rng;
 pub mod rotation;
 pub mod special;
+mod truncated_sum;
 pub mod verify;
 pub mod visibility;
 

@@ -1,0 +1,114 @@
+//! The hot loop of tree evaluation: the truncated Gaussian sum `Σᵢ wᵢ K̃(x; x̂ᵢ)` over the
+//! particles of the grid ranges near the query (Eq. 2.21 with the cutoff of [`crate::kernel`]).
+//!
+//! A range is walked in blocks, two passes per block:
+//!
+//! 1. the exact exponent `−d²/(2σ_t²) − κ(1 − |μ·θ|)` of every particle of the block — squared
+//!    distance, quaternion (or direction) dot product, `|·|` and `min(1)` — with no branch and
+//!    no call, over contiguous structure-of-arrays columns, so the compiler vectorises it
+//!    (2 lanes on baseline x86-64, 4 in the AVX2 build chosen at run time);
+//! 2. the truncation test on each exponent (taken by a handful of particles per query: cheap,
+//!    well-predicted) and, for those kept, the exponentials.
+//!
+//! Measured alternatives that lost: rejecting by the position exponent first and computing the
+//! orientation factor only for the particles inside the ball (a branch-free index compaction,
+//! then gathers) cost more instructions per scanned particle than computing the dot product for
+//! all of them in the vector pass.
+//!
+//! Every kept term is computed with exactly the arithmetic of [`Kernel::value`] (the linear
+//! sum's), and terms are added in the grid's fixed order, so a value depends only on the density
+//! and the query — never on the thread that computes it, nor on the vector width.
+
+use crate::cell_grid::CellGrid;
+use crate::kernel::Kernel;
+use crate::manifold::Orientation;
+use crate::rotation::Vec3;
+
+/// Points per pass: the block's squared distances stay in registers / L1.
+const BLOCK: usize = 64;
+
+/// Particle columns in grid order: x, y, z and four orientation components (the fourth zero on
+/// S²), plus the weights.
+pub(crate) struct Columns<'a> {
+    pub xyz: [&'a [f64]; 3],
+    pub orientation: [&'a [f64]; 4],
+    pub weights: &'a [f64],
+}
+
+/// Truncated unnormalised Gaussian density at position `p`, orientation `ob` (4 components, the
+/// fourth zero on S²): the sum over particles whose exponent is at least `−c²/2`.
+///
+/// On x86-64 processors with AVX2 the same code is compiled a second time for 4-wide vectors and
+/// chosen at run time. Both builds perform the same IEEE operations in the same order (no fused
+/// multiply-add: Rust never contracts), so the result is bit-identical on every machine.
+#[inline]
+pub(crate) fn gaussian<O: Orientation>(
+    grid: &CellGrid,
+    cols: &Columns,
+    k: &Kernel<O>,
+    p: &Vec3,
+    ob: &[f64; 4],
+) -> f64 {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the processor has AVX2 (just detected).
+            return unsafe { gaussian_avx2(grid, cols, k, p, ob) };
+        }
+    }
+    gaussian_portable(grid, cols, k, p, ob)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn gaussian_avx2<O: Orientation>(
+    grid: &CellGrid,
+    cols: &Columns,
+    k: &Kernel<O>,
+    p: &Vec3,
+    ob: &[f64; 4],
+) -> f64 {
+    gaussian_portable(grid, cols, k, p, ob)
+}
+
+#[inline(always)]
+fn gaussian_portable<O: Orientation>(
+    grid: &CellGrid,
+    cols: &Columns,
+    k: &Kernel<O>,
+    p: &Vec3,
+    ob: &[f64; 4],
+) -> f64 {
+    let r = k.support_radius();
+    // Slightly wider than the ball so that rounding in pass 2 never drops a term the exact
+    // exponent test of pass 3 would keep; pass 3 alone decides.
+    let min_e = k.min_exponent();
+    let [xs, ys, zs] = cols.xyz;
+    let [o0, o1, o2, o3] = cols.orientation;
+    let w = cols.weights;
+    let mut e = [0.0f64; BLOCK];
+    let mut near = [0.0f64; BLOCK];
+    let mut sum = 0.0;
+    for (range_start, range_end) in grid.ranges_near(p, r * (1.0 + 1e-9)) {
+        for start in (range_start..range_end).step_by(BLOCK) {
+            let len = (range_end - start).min(BLOCK);
+            let end = start + len;
+            let (x, y, z) = (&xs[start..end], &ys[start..end], &zs[start..end]);
+            let (q0, q1, q2, q3) = (&o0[start..end], &o1[start..end], &o2[start..end], &o3[start..end]);
+            let (e, near) = (&mut e[..len], &mut near[..len]);
+            for j in 0..len {
+                let d2 = (x[j] - p[0]).powi(2) + (y[j] - p[1]).powi(2) + (z[j] - p[2]).powi(2);
+                let dot = q0[j] * ob[0] + q1[j] * ob[1] + q2[j] * ob[2] + q3[j] * ob[3];
+                let a = dot.abs().min(1.0);
+                near[j] = a;
+                e[j] = k.gaussian_exponent(d2, a);
+            }
+            for j in 0..len {
+                if e[j] >= min_e {
+                    sum += w[start + j] * k.gaussian_from_exponent(e[j], near[j]);
+                }
+            }
+        }
+    }
+    sum
+}
