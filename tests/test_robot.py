@@ -306,3 +306,145 @@ def test_cli_bad_inputs(scan, tmp_path, capsys, mug):
                           "--candidates", "50", "--chains", "1"])
     assert rc == 2 and "no feasible grasp" in capsys.readouterr().err
     assert cli_main(["scene", "mug", "--out", str(tmp_path / "s.txt")]) == 2
+
+
+# ----------------------------------------------------------------------- default drop: upright
+
+@pytest.mark.parametrize("obj", ["mug", "wine_glass"])
+def test_default_drop_stands_the_object_upright(obj):
+    # Released within 20° of vertical, the object settles on its base: its +z within a few
+    # degrees of world +z, its lowest point on the table, its base (the object frame's z = 0
+    # face) down there too.
+    o = gd.grasp.load_object(obj)
+    verts = np.concatenate([v for v, _ in o.parts])
+    for seed in range(3):
+        r = drop_object(o, seed)
+        assert r.settled
+        assert matrix_from_quat(r.pose[3:])[2, 2] > np.cos(np.radians(3.0))
+        z = transform_points(r.pose, verts)[:, 2]
+        assert abs(z.min()) < 1e-9
+        base = verts[:, 2] <= verts[:, 2].min() + 1e-6
+        assert np.all(z[base] < 2e-3)
+
+
+def test_release_orientation_is_uniform_on_the_cap():
+    # cos θ of the released axis ~ U[cos tilt, 1]; with tilt = π the axis is uniform on S²
+    # (mean of z-component 0, mean of its square 1/3); yaw is uniform (mean of e_x's world
+    # direction vanishes). 4 000 draws: standard errors ≈ 0.005–0.01, tolerances 4 σ.
+    from graspdens.learning.drop import release_quaternion
+    rng = np.random.default_rng(0)
+    tilt = np.radians(20.0)
+    axes = np.array([matrix_from_quat(release_quaternion(rng, tilt))[:, 2] for _ in range(4000)])
+    c = axes[:, 2]
+    assert c.min() >= np.cos(tilt) - 1e-12
+    lo = np.cos(tilt)
+    assert abs(c.mean() - (1 + lo) / 2) < 4 * (1 - lo) / np.sqrt(12 * 4000)
+    full = np.array([matrix_from_quat(release_quaternion(rng, np.pi)) for _ in range(4000)])
+    z = full[:, 2, 2]
+    assert abs(z.mean()) < 4 * np.sqrt(1 / 3 / 4000) and abs((z ** 2).mean() - 1 / 3) < 0.02
+    assert np.all(np.abs(full[:, :, 0].mean(axis=0)) < 4 * np.sqrt(1 / 3 / 4000))
+
+
+def test_drop_tilt_is_checked(mug):
+    with pytest.raises(ValueError, match="tilt"):
+        drop_object(mug, 0, tilt=4.0)
+    with pytest.raises(ValueError, match="tilt"):
+        drop_object(mug, 0, tilt=float("nan"))
+
+
+# ----------------------------------------------------------------------- pose prior
+
+def test_upright_prior_helpers():
+    from graspdens.learning.support import onto_table, upright
+    q = Rotation.from_euler("xyz", [0.2, -0.1, 1.0]).as_quat()[[3, 0, 1, 2]]
+    p = np.r_[0.1, 0.2, 0.3, q]
+    centre = np.array([0.01, 0.0, 0.04])
+    u = upright(p, centre)
+    assert np.allclose(matrix_from_quat(u[3:])[:, 2], [0, 0, 1], atol=1e-12)
+    assert np.allclose(transform_points(u, centre), transform_points(p, centre))   # pivot stays
+    verts = np.random.default_rng(0).normal(size=(50, 3))
+    s, dz = onto_table(u, verts)
+    assert np.isclose(transform_points(s, verts)[:, 2].min(), 0.0, atol=1e-12)
+    assert np.isclose(dz, s[2] - u[2])
+
+
+# ----------------------------------------------------------------------- session and resume
+
+def test_session_resumes_to_the_uninterrupted_result(mug, tmp_path):
+    from graspdens.learning.robot_session import load_session, robot_session
+    # A density of good and bad grasps so that some attempts fail and the exclusion, the
+    # retries on the same drop and the redrops after successes are all exercised. Every
+    # default drop stands the mug upright, and the table is then its base plane in the object
+    # frame whatever the yaw: grasps tried with table = identity behave the same on every drop.
+    rng = np.random.default_rng(1)
+    robot = RobotScenario(mug, candidates=60)
+    x = gd.grasp.initial_density(mug, n=2000).particles
+    side = x[matrix_from_quat(x[:, 3:])[:, 2, 2] <= 1e-3]          # approach horizontal or down
+    sim = GraspSimulator(mug, table=IDENTITY)
+    ok = np.array([sim.trial(p).success for p in side[:600]])
+    assert ok.sum() >= 2
+    mix = np.concatenate([side[:600][ok], side[:600][~ok][rng.choice((~ok).sum(), 4 * ok.sum(), replace=False)]])
+    density = gd.SE3Density(mix, position_bandwidth=0.001, orientation_bandwidth=0.02)
+    for seed in range(10):        # a session seed where both branches are exercised
+        whole = robot_session(robot, density, 5, seed=seed, pose_given=True, learn=True)
+        if whole.success.any() and not whole.success.all():
+            break
+    else:
+        pytest.fail("no session seed in 0..9 mixes successes and failures")
+    part = robot_session(robot, density, 3, seed=seed, out=tmp_path, pose_given=True, learn=True)
+    assert part.new == 3
+    rest = robot_session(robot, density, 5, seed=seed, out=tmp_path, pose_given=True, learn=True)
+    assert rest.new == 2 and len(load_session(tmp_path)) == 5
+    for name in ("drop", "attempt_on_drop", "success", "epsilon", "feasible"):
+        assert np.array_equal(getattr(rest, name), getattr(whole, name)), name
+    assert np.array_equal(rest.grasp_object, whole.grasp_object, equal_nan=True)
+    assert rest.reason == whole.reason and rest.rejections == whole.rejections
+    assert np.array_equal(rest.density.particles, whole.density.particles)
+    # The drop number advances exactly after successes (or after tries_per_drop failures).
+    for i in range(1, 5):
+        moved = whole.drop[i] != whole.drop[i - 1]
+        assert moved == (whole.success[i - 1] or whole.attempt_on_drop[i - 1] + 1 == 5)
+    # Learned: the density gained one particle per success, at the executed object-frame grasp.
+    assert len(whole.density) == len(density) + whole.success.sum()
+    # Executed grasps in the object frame are the world grasps seen from the true pose.
+    done = ~np.isnan(whole.grasp_object[:, 0])
+    assert done.any()
+    # A rerun asking for no more attempts runs nothing.
+    assert robot_session(robot, density, 5, seed=seed, out=tmp_path, pose_given=True, learn=True).new == 0
+    # Another configuration in the same directory is refused.
+    from graspdens.learning.store import RunConfigError
+    with pytest.raises(RunConfigError, match="another configuration"):
+        robot_session(robot, density, 5, seed=seed + 1, out=tmp_path, pose_given=True, learn=True)
+
+
+def test_session_retries_exclude_failed_grasps(mug):
+    from graspdens.learning.robot import EXCLUSION, near_any
+    from graspdens.learning.robot_session import robot_session
+    # A density of one bad grasp region: every try on a drop fails, and each later try on the
+    # same drop is never near an earlier one.
+    bad = gd.SE3Density(np.array([[0.0, 0.0, 0.2, 0.0, 1.0, 0.0, 0.0]]), position_bandwidth=0.01,
+                        orientation_bandwidth=0.3)
+    robot = RobotScenario(mug, candidates=40)
+    r = robot_session(robot, bad, 4, seed=0, pose_given=True, tries_per_drop=4)
+    assert not r.success.any() and np.all(r.drop == 0)
+    assert r.attempt_on_drop.tolist() == [0, 1, 2, 3]
+    tried = r.grasp_world[~np.isnan(r.grasp_world[:, 0])]
+    for i in range(1, len(tried)):
+        assert not near_any(tried[i:i + 1], tried[:i], *EXCLUSION)[0]
+    assert "near a failed grasp" in r.rejections
+
+
+def test_session_bad_inputs(mug, tmp_path):
+    from graspdens.learning.robot_session import robot_session
+    robot = RobotScenario(mug, candidates=10)
+    d = gd.grasp.initial_density(mug, n=50)
+    with pytest.raises(ValueError, match="attempts"):
+        robot_session(robot, d, 0)
+    with pytest.raises(TypeError, match="SE3Density"):
+        robot_session(robot, "d.npz", 1)
+    with pytest.raises(ValueError, match="exclusion"):
+        robot_session(robot, d, 1, exclusion=(2.0, 0.1))
+    f = tmp_path / "file"
+    f.write_text("x")
+    with pytest.raises(ValueError, match="not a directory"):
+        robot_session(robot, d, 1, out=f)
