@@ -40,6 +40,10 @@ def add_parser(subparsers) -> None:
                    help="sensor position (world frame, m), orients the scan's normals")
     p.add_argument("--candidates", type=int, default=1000, help="grasps drawn (default 1000)")
     p.add_argument("--chains", type=int, default=8, help="pose-search chains (default 8)")
+    p.add_argument("--prior", choices=("upright", "plane", "none"), default="upright",
+                   help="support prior of the pose estimate: the object stands on its base on the "
+                        "table (upright, default, as `graspdens scene` drops it), rests on the "
+                        "table in any pose (plane), or none (docs/robot.md)")
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=run_grasp_command)
 
@@ -100,7 +104,7 @@ def _grasp(args) -> int:
         raise ValueError(f"--scene {args.scene}: {len(points)} points, too few to find an object")
     if args.chains < 1 or args.chains > 256:
         raise ValueError(f"--chains must be within [1, 256], got {args.chains}")
-    robot = RobotScenario(args.object, candidates=args.candidates, chains=args.chains)
+    robot = RobotScenario(args.object, candidates=args.candidates, chains=args.chains, pose_prior=args.prior)
     table = IDENTITY_POSE
     if args.table == "auto":
         n, d, _ = visual.segment_plane(points, 2 * robot.voxel, seed=args.seed)
