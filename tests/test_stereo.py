@@ -129,16 +129,25 @@ def test_segment_files_round_trip(cube_views, tmp_path):
 
 
 def test_pose_on_stereo_edges_with_colour(cube, cube_views):
-    """The cube's 24 rotations look alike without colour; its face colours single out one."""
+    """The cube's 24 rotations look alike without colour; its face colours single out one.
+
+    The reference search (no geometric hypotheses): the fast preset's point-pair votes are blind
+    to colour and, for geometry this symmetric, may offer only other rotations (docs/views.md)."""
     pair, segs, _ = cube_views[0]
     spacing = SIDE * np.sqrt(3) / 40
     model = one_sided(gd.visual.edge_model(cube, spacing=spacing))
     scene = one_sided(gd.visual.segment_model(segs.segments, spacing=spacing, appearance=segs.colours))
     truth = pose_from_matrix(np.linalg.inv(matrix_from_pose(pair.rig.pose)))  # cube -> left camera
-    for seed in range(2):
-        est = gd.estimate_pose(model, scene, seed=seed)
-        assert np.linalg.norm(est.pose[:3] - truth[:3]) < 5e-3
-        assert np.degrees(rotation_distance(est.pose[3:], truth[3:])) < 5.0
+    est = gd.estimate_pose(model, scene, seed=0, method="reference", chains=4, steps=3000)
+    assert np.linalg.norm(est.pose[:3] - truth[:3]) < 5e-3
+    assert np.degrees(rotation_distance(est.pose[3:], truth[3:])) < 5.0
+    # Colour is what decides: colour-blind, a quarter turn about a face normal scores the same.
+    quarter = np.concatenate([truth[:3], gd.conventions.quat_multiply(truth[3:], [np.sqrt(0.5), np.sqrt(0.5), 0, 0])])
+    blind = gd.pose_scores(model.with_appearance(None), scene.with_appearance(None), np.stack([truth, quarter]),
+                           saturation=0.5)
+    coloured = gd.pose_scores(model, scene, np.stack([truth, quarter]), saturation=0.5)
+    assert coloured[1] < 0.5 * coloured[0]
+    assert blind[1] > 0.5 * blind[0]
 
 
 def test_one_sided_splits_each_particle_by_side(cube):

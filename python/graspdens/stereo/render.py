@@ -29,11 +29,6 @@ from ..scenes import CameraIntrinsics
 
 __all__ = ["StereoPair", "StereoRig", "render_stereo_pair", "look_at"]
 
-# MuJoCo picks its OpenGL backend when first imported; headless Linux needs EGL.
-if ("mujoco" not in sys.modules and "MUJOCO_GL" not in os.environ
-        and sys.platform.startswith("linux") and not os.environ.get("DISPLAY")):
-    os.environ["MUJOCO_GL"] = "egl"
-
 _CV_TO_MJ = np.diag([1.0, -1.0, -1.0])
 
 
@@ -172,21 +167,51 @@ def render_stereo_pair(objects: Sequence, rig: StereoRig, *, ambient: float = 1.
     model = _model(objs, rig, float(ambient), [float(c) for c in background])
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)
-    renderer = mujoco.Renderer(model, rig.height, rig.width)
+    ctx = _gl_context(rig.width, rig.height)
+    ctx.make_current()
     try:
-        # MuJoCo's default clear colour is black; draw the background as a full-screen fog-free
-        # clear by rendering then replacing pixels nothing covers (depth at the far plane).
+        con = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_100.value)
+        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, con)
+        scene = mujoco.MjvScene(model, maxgeom=10_000)
+        option = mujoco.MjvOption()
+        rect = mujoco.MjrRect(0, 0, rig.width, rig.height)
+        near = model.vis.map.znear * model.stat.extent
+        far = model.vis.map.zfar * model.stat.extent
         images = []
         for name in ("left", "right"):
-            renderer.disable_depth_rendering()
-            renderer.update_scene(data, camera=name)
-            rgb = renderer.render().copy()
-            renderer.enable_depth_rendering()
-            renderer.update_scene(data, camera=name)
-            depth = renderer.render().copy()
-            empty = depth >= 0.99 * model.vis.map.zfar * model.stat.extent
-            rgb[empty] = np.round(np.asarray(background) * 255).astype(np.uint8)
+            cam = mujoco.MjvCamera()
+            cam.type = mujoco.mjtCamera.mjCAMERA_FIXED
+            cam.fixedcamid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, name)
+            mujoco.mjv_updateScene(model, data, option, None, cam, mujoco.mjtCatBit.mjCAT_ALL.value, scene)
+            mujoco.mjr_render(rect, scene, con)
+            rgb = np.empty((rig.height, rig.width, 3), dtype=np.uint8)
+            raw = np.empty((rig.height, rig.width), dtype=np.float32)
+            mujoco.mjr_readPixels(rgb, raw, rect, con)
+            # OpenGL rows run bottom-up; the depth buffer holds z_ndc mapped to [0, 1]:
+            # linear depth = near / (1 − z (1 − near / far)).
+            rgb, raw = rgb[::-1].copy(), raw[::-1].copy()
+            depth = (near / (1.0 - raw.astype(np.float64) * (1.0 - near / far))).astype(np.float32)
+            rgb[raw >= 1.0] = np.round(np.asarray(background) * 255).astype(np.uint8)
             images.append((rgb, depth))
+        con.free()
     finally:
-        renderer.close()
+        ctx.free()
     return StereoPair(left=images[0][0], right=images[1][0], depth_left=images[0][1], rig=rig)
+
+
+def _gl_context(width: int, height: int):
+    """An offscreen OpenGL context: EGL (or OSMesa if ``MUJOCO_GL=osmesa``) on a headless Linux
+    machine — chosen here, so rendering works whatever MuJoCo picked when first imported —
+    else MuJoCo's default backend."""
+    if sys.platform.startswith("linux") and not os.environ.get("DISPLAY"):
+        if os.environ.get("MUJOCO_GL", "").lower() == "osmesa":
+            from mujoco.osmesa import GLContext
+        else:
+            from mujoco.egl import GLContext
+    else:
+        from mujoco.gl_context import GLContext
+    try:
+        return GLContext(width, height)
+    except Exception as exc:  # noqa: BLE001 - backends raise assorted errors
+        raise RuntimeError(f"cannot create an offscreen OpenGL context for MuJoCo ({exc}); on a headless "
+                           "machine install EGL (libegl1) or OSMesa and set MUJOCO_GL=egl or osmesa") from exc
