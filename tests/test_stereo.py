@@ -146,8 +146,10 @@ def test_pose_on_stereo_edges_with_colour(cube, cube_views):
     blind = gd.pose_scores(model.with_appearance(None), scene.with_appearance(None), np.stack([truth, quarter]),
                            saturation=0.5)
     coloured = gd.pose_scores(model, scene, np.stack([truth, quarter]), saturation=0.5)
-    assert coloured[1] < 0.5 * coloured[0]
-    assert blind[1] > 0.5 * blind[0]
+    # The turn keeps the colour of the face it turns about (one of the three seen): about half
+    # of the one-sided support remains.
+    assert coloured[1] < 0.65 * coloured[0]
+    assert blind[1] > 0.9 * blind[0]
 
 
 def test_one_sided_splits_each_particle_by_side(cube):

@@ -107,12 +107,12 @@ def _face_colour_groups(mesh):
     return [(np.flatnonzero(inverse.ravel() == i), np.append(k / 255.0, 1.0)) for i, k in enumerate(keys)]
 
 
-def _model(objects, rig: StereoRig, ambient: float, background):
+def _model(objects, rig: StereoRig, ambient: float, background, supersample: int = 1):
     import mujoco
 
     spec = mujoco.MjSpec()
-    spec.visual.global_.offwidth = rig.width
-    spec.visual.global_.offheight = rig.height
+    spec.visual.global_.offwidth = rig.width * supersample
+    spec.visual.global_.offheight = rig.height * supersample
     spec.visual.headlight.ambient = [ambient] * 3
     spec.visual.headlight.diffuse = [1.0 - ambient] * 3
     spec.visual.headlight.specular = [0.0] * 3
@@ -124,7 +124,13 @@ def _model(objects, rig: StereoRig, ambient: float, background):
         for j, (faces, rgba) in enumerate(_face_colour_groups(mesh)):
             used, local = np.unique(mesh.faces[faces], return_inverse=True)
             m = spec.add_mesh(name=f"mesh{i}_{j}")
-            m.uservert = np.asarray(mesh.vertices[used], dtype=np.float32).ravel()
+            verts = np.asarray(mesh.vertices[used], dtype=np.float64)
+            if len(verts) < 4:
+                # MuJoCo wants 4 vertices per mesh; an unused one (just behind the triangle)
+                # changes nothing that is drawn.
+                normal = np.cross(verts[1] - verts[0], verts[2] - verts[0])
+                verts = np.vstack([verts, verts.mean(axis=0) - 1e-5 * normal / np.linalg.norm(normal)])
+            m.uservert = verts.astype(np.float32).ravel()
             m.userface = local.reshape(-1, 3).astype(np.int32).ravel()
             m.inertia = mujoco.mjtMeshInertia.mjMESH_INERTIA_SHELL
             # MuJoCo smooths vertex normals across faces meeting at small angles; flat faces
@@ -140,12 +146,18 @@ def _model(objects, rig: StereoRig, ambient: float, background):
 
 
 def render_stereo_pair(objects: Sequence, rig: StereoRig, *, ambient: float = 1.0,
-                       background=(0.0, 0.0, 0.0)) -> StereoPair:
+                       background=(0.0, 0.0, 0.0), supersample: int = 3) -> StereoPair:
     """Render ``objects`` — ``(trimesh.Trimesh, pose (7,) object → world)`` pairs, coloured by
     their face or vertex colours — with both cameras of ``rig``.
 
     ``ambient`` in [0, 1]: see the module docstring. ``background``: RGB floats of empty pixels.
+    ``supersample``: each pixel is the mean of ``s × s`` rendered sub-pixels (anti-aliasing, as
+    a camera integrates light over its pixel; without it edges are staircases and sub-pixel edge
+    positions err by up to half a pixel). Sub-pixel block ``(s i … s i + s − 1)`` covers exactly
+    pixel ``i``, so the intrinsics are unchanged. The depth image is the block's nearest depth.
     """
+    if isinstance(supersample, bool) or not isinstance(supersample, (int, np.integer)) or not 1 <= supersample <= 8:
+        raise ValueError(f"supersample must be an int in [1, 8], got {supersample!r}")
     import mujoco
     import trimesh
 
@@ -164,17 +176,19 @@ def render_stereo_pair(objects: Sequence, rig: StereoRig, *, ambient: float = 1.
         objs.append((mesh, as_pose(pose, f"objects[{i}] pose")))
     if not objs:
         raise ValueError("render_stereo_pair needs at least one object")
-    model = _model(objs, rig, float(ambient), [float(c) for c in background])
+    k = int(supersample)
+    w, h = rig.width * k, rig.height * k
+    model = _model(objs, rig, float(ambient), [float(c) for c in background], k)
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)
-    ctx = _gl_context(rig.width, rig.height)
+    ctx = _gl_context(w, h)
     ctx.make_current()
     try:
         con = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_100.value)
         mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, con)
         scene = mujoco.MjvScene(model, maxgeom=10_000)
         option = mujoco.MjvOption()
-        rect = mujoco.MjrRect(0, 0, rig.width, rig.height)
+        rect = mujoco.MjrRect(0, 0, w, h)
         near = model.vis.map.znear * model.stat.extent
         far = model.vis.map.zfar * model.stat.extent
         images = []
@@ -184,14 +198,17 @@ def render_stereo_pair(objects: Sequence, rig: StereoRig, *, ambient: float = 1.
             cam.fixedcamid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, name)
             mujoco.mjv_updateScene(model, data, option, None, cam, mujoco.mjtCatBit.mjCAT_ALL.value, scene)
             mujoco.mjr_render(rect, scene, con)
-            rgb = np.empty((rig.height, rig.width, 3), dtype=np.uint8)
-            raw = np.empty((rig.height, rig.width), dtype=np.float32)
+            rgb = np.empty((h, w, 3), dtype=np.uint8)
+            raw = np.empty((h, w), dtype=np.float32)
             mujoco.mjr_readPixels(rgb, raw, rect, con)
             # OpenGL rows run bottom-up; the depth buffer holds z_ndc mapped to [0, 1]:
             # linear depth = near / (1 − z (1 − near / far)).
-            rgb, raw = rgb[::-1].copy(), raw[::-1].copy()
-            depth = (near / (1.0 - raw.astype(np.float64) * (1.0 - near / far))).astype(np.float32)
-            rgb[raw >= 1.0] = np.round(np.asarray(background) * 255).astype(np.uint8)
+            rgb, raw = rgb[::-1].astype(np.float64), raw[::-1].astype(np.float64)
+            rgb[raw >= 1.0] = np.asarray(background, dtype=np.float64) * 255
+            depth = near / (1.0 - raw * (1.0 - near / far))
+            rgb = rgb.reshape(rig.height, k, rig.width, k, 3).mean(axis=(1, 3))
+            rgb = np.clip(np.rint(rgb), 0, 255).astype(np.uint8)
+            depth = depth.reshape(rig.height, k, rig.width, k).min(axis=(1, 3)).astype(np.float32)
             images.append((rgb, depth))
         con.free()
     finally:
