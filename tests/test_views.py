@@ -145,7 +145,8 @@ def test_model_command_writes_model_report_and_image(fused, tmp_path, capsys):
     paths = []
     for i, v in enumerate(views[:2]):
         paths.append(tmp_path / f"view{i}.ply")
-        io.write_ply(paths[-1], v.points)
+        # A coloured object: every point the same orange (colours carry into the model).
+        io.write_ply(paths[-1], v.points, colors=np.tile(np.array([230, 120, 20], np.uint8), (len(v.points), 1)))
     out, report, image = tmp_path / "model.npz", tmp_path / "report.json", tmp_path / "model.png"
     argv = [*map(str, paths), "--out", str(out), "--report", str(report), "--image", str(image),
             "--voxel", str(voxel)]
@@ -153,6 +154,8 @@ def test_model_command_writes_model_report_and_image(fused, tmp_path, capsys):
     assert "2 of 2 views fused" in capsys.readouterr().out
     model = load_density(out)
     assert len(model) > 100
+    np.testing.assert_allclose(model.appearance, np.tile([230 / 255, 120 / 255, 20 / 255] * 2, (len(model), 1)),
+                               atol=1e-9)
     rep = json.loads(report.read_text())
     assert rep["rejected"] == []
     truth = relative_poses(views[:2])
