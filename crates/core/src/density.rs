@@ -9,6 +9,7 @@
 //! colour factor `A ≤ 1` of [`crate::appearance`]. Without it every operation is colour-blind and
 //! exactly as before.
 
+use crate::alias::AliasTable;
 use crate::appearance::{self, Appearance, ColourPair};
 use crate::cell_grid::CellGrid;
 use crate::kernel::{Kernel, KernelKind};
@@ -77,6 +78,9 @@ pub struct Density<O: Orientation> {
     /// Optional colour pairs, in particle order, and their bandwidth.
     appearance: Option<Appearance>,
     tree: OnceLock<TreeView>,
+    /// Built at the first draw: constructing a density (often only to evaluate it) stays O(n)
+    /// additions.
+    alias: OnceLock<AliasTable>,
 }
 
 /// Numbers per row for this orientation space: 3 + D.
@@ -141,6 +145,7 @@ impl<O: Orientation> Density<O> {
             kernel,
             appearance: None,
             tree: OnceLock::new(),
+            alias: OnceLock::new(),
         }
     }
 
@@ -385,7 +390,7 @@ impl<O: Orientation> Density<O> {
                         let a = dot.abs().min(1.0);
                         let e = k.gaussian_exponent(d2, a) + app.exponent(&colour_at(i), colour);
                         if e >= min_e {
-                            sum += view.weights[i] * k.gaussian_from_exponent(e, a);
+                            sum += view.weights[i] * k.truncated_gaussian_from_exponent(e, a);
                         }
                     }
                 });
@@ -526,9 +531,12 @@ impl<O: Orientation> Density<O> {
     }
 
     /// [`Self::draw`] with the index of the particle whose kernel was sampled (same draws).
+    /// The particle comes from an alias table (one uniform, constant time), not from
+    /// [`Self::pick`]'s search: the same law, another stream.
     #[inline]
     pub fn draw_indexed(&self, rng: &mut Rng) -> (usize, Vec3, O::Value) {
-        let i = self.pick(rng.uniform());
+        let alias = self.alias.get_or_init(|| AliasTable::new(&self.weights));
+        let i = alias.pick(rng.uniform());
         let c = &self.positions[i];
         let k = &self.kernel;
         let p = match k.kind {

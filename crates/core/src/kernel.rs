@@ -180,6 +180,16 @@ impl<O: Orientation> Kernel<O> {
         e.exp() * (1.0 + self.far_lobe(a))
     }
 
+    /// Gaussian only, truncated: the near lobe `e^e` plus the antipodal lobe `e^{e − 2κa}` only
+    /// when its own exponent is kept too (`≥ −c²/2`). At the bandwidths of grasp densities the
+    /// antipodal lobe almost always falls below the cutoff, so this saves the second exponential;
+    /// a dropped lobe is below `e^{−c²/2}`, so [`Kernel::truncation_bound`] still holds.
+    #[inline(always)]
+    pub fn truncated_gaussian_from_exponent(&self, e: f64, a: f64) -> f64 {
+        let far = e - 2.0 * self.kappa * a;
+        e.exp() + if far >= self.min_exponent { far.exp() } else { 0.0 }
+    }
+
     /// Smallest exponent the truncated Gaussian kernel keeps, `−c²/2`.
     #[inline(always)]
     pub fn min_exponent(&self) -> f64 {

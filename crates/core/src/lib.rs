@@ -12,6 +12,7 @@
 
 #[macro_use]
 pub mod error;
+pub mod alias;
 pub mod appearance;
 pub mod cell_grid;
 pub mod correlation;

@@ -63,7 +63,11 @@ fn wood_w(dim: usize, kappa: f64, rng: &mut Rng) -> f64 {
         let z = beta_half_dim(dim, rng);
         let w = (1.0 - (1.0 + b) * z) / (1.0 - (1.0 - b) * z);
         let u = rng.uniform_open0();
-        if kappa * w + m * (1.0 - x0 * w).ln() - c >= u.ln() {
+        // Squeeze: with ln y ≥ 1 − 1/y and ln u ≤ u − 1, the cheap bound below implies the exact
+        // test, so it accepts the same draws without the two logarithms (most draws at the
+        // concentrations of grasp densities).
+        let y = 1.0 - x0 * w;
+        if kappa * w + m * (1.0 - 1.0 / y) - c >= u - 1.0 || kappa * w + m * y.ln() - c >= u.ln() {
             return w.clamp(-1.0, 1.0);
         }
     }
@@ -71,18 +75,49 @@ fn wood_w(dim: usize, kappa: f64, rng: &mut Rng) -> f64 {
 
 /// `Z ~ Beta((p−1)/2, (p−1)/2)` for p = 3 (uniform) and p = 4 (Beta(3/2, 3/2)). Beta(3/2, 3/2)
 /// is the law of `(1 + X)/2` for `X` the abscissa of a point uniform in the unit disc, whose
-/// density is ∝ √(1 − x²).
+/// density is ∝ √(1 − x²); the point comes by rejection from the square (accepted with
+/// probability π/4), cheaper than a square root and a cosine.
 #[inline]
 fn beta_half_dim(dim: usize, rng: &mut Rng) -> f64 {
     match dim {
         3 => rng.uniform(),
         4 => {
-            let r = rng.uniform().sqrt();
-            let phi = 2.0 * PI * rng.uniform();
-            0.5 * (1.0 + r * phi.cos())
+            let ((x, _), _) = unit_disc(rng);
+            0.5 * (1.0 + x)
         }
         _ => unreachable!("only S² and S³ are supported"),
     }
+}
+
+/// A point uniform in the open unit disc, and its squared radius in (0, 1), by rejection from
+/// the square `[−1, 1)²`.
+#[inline]
+fn unit_disc(rng: &mut Rng) -> ((f64, f64), f64) {
+    loop {
+        let x = 2.0 * rng.uniform() - 1.0;
+        let y = 2.0 * rng.uniform() - 1.0;
+        let s = x * x + y * y;
+        if s < 1.0 && s > 0.0 {
+            return ((x, y), s);
+        }
+    }
+}
+
+/// Uniform direction on S² by Marsaglia's (1972) method, without trigonometry: for `(a, b)`
+/// uniform in the unit disc, `s = a² + b²`, the point `(2a√(1−s), 2b√(1−s), 1 − 2s)`.
+#[inline]
+fn uniform_s2_marsaglia(rng: &mut Rng) -> Vec3 {
+    let ((a, b), s) = unit_disc(rng);
+    let f = 2.0 * (1.0 - s).sqrt();
+    [a * f, b * f, 1.0 - 2.0 * s]
+}
+
+/// `(cos φ, sin φ)` for `φ` uniform on the circle, without trigonometry: the angle of a point
+/// uniform in the disc, doubled, `((a² − b²)/s, 2ab/s)`.
+#[inline]
+fn uniform_circle(rng: &mut Rng) -> (f64, f64) {
+    let ((a, b), s) = unit_disc(rng);
+    ((a * a - b * b) / s, 2.0 * a * b / s)
 }
 
 /// Uniform direction on S² (Archimedes: z uniform in [−1, 1]).
@@ -154,7 +189,7 @@ impl Orientation for Quaternion {
         // Draw around the identity (mean e_w), then left-multiply by μ: q ↦ μ ⊗ q is an isometry
         // of S³ taking the identity to μ, so it carries the vMF of mean 1 to that of mean μ.
         let w = wood_w(4, kappa, rng);
-        let v = uniform_s2(rng);
+        let v = uniform_s2_marsaglia(rng);
         let s = (1.0 - w * w).max(0.0).sqrt();
         rotation::qmul(mu, &[w, s * v[0], s * v[1], s * v[2]])
     }
@@ -211,12 +246,11 @@ impl Orientation for Direction {
     }
     fn sample_vmf(mu: &Vec3, kappa: f64, rng: &mut Rng) -> Vec3 {
         let w = wood_w(3, kappa, rng);
-        let phi = 2.0 * PI * rng.uniform();
+        let (cp, sp) = uniform_circle(rng);
         let s = (1.0 - w * w).max(0.0).sqrt();
         // Orthonormal frame (e1, e2, μ).
         let e1 = rotation::normalize3(&rotation::any_perpendicular(mu));
         let e2 = rotation::cross(mu, &e1);
-        let (sp, cp) = phi.sin_cos();
         let mut out = [0.0; 3];
         for k in 0..3 {
             out[k] = s * (cp * e1[k] + sp * e2[k]) + w * mu[k];

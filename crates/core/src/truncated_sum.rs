@@ -8,15 +8,15 @@
 //!    no call, over contiguous structure-of-arrays columns, so the compiler vectorises it
 //!    (2 lanes on baseline x86-64, 4 in the AVX2 build chosen at run time);
 //! 2. the truncation test on each exponent (taken by a handful of particles per query: cheap,
-//!    well-predicted) and, for those kept, the exponentials.
+//!    well-predicted) and, for those kept, the exponential (the antipodal lobe's only when it
+//!    is above the cutoff itself: [`Kernel::truncated_gaussian_from_exponent`]).
 //!
 //! Measured alternatives that lost: rejecting by the position exponent first and computing the
 //! orientation factor only for the particles inside the ball (a branch-free index compaction,
 //! then gathers) cost more instructions per scanned particle than computing the dot product for
 //! all of them in the vector pass.
 //!
-//! Every kept term is computed with exactly the arithmetic of [`Kernel::value`] (the linear
-//! sum's), and terms are added in the grid's fixed order, so a value depends only on the density
+//! Terms are added in the grid's fixed order, so a value depends only on the density
 //! and the query — never on the thread that computes it, nor on the vector width.
 
 use crate::cell_grid::CellGrid;
@@ -105,7 +105,7 @@ fn gaussian_portable<O: Orientation>(
             }
             for j in 0..len {
                 if e[j] >= min_e {
-                    sum += w[start + j] * k.gaussian_from_exponent(e[j], near[j]);
+                    sum += w[start + j] * k.truncated_gaussian_from_exponent(e[j], near[j]);
                 }
             }
         }
