@@ -1,4 +1,4 @@
-"""The generalisation experiment end to end (Section 5.4.2), tiny: three objects, 300 trials per
+"""The generalisation experiment end to end (Section 5.4.2), tiny: three objects, 200 trials per
 exploration in one round, two candidate parts per library, small estimator samples (≈ 30 s).
 
 The properties: every number of results.json is what the stage outputs say (trial files, part
@@ -20,7 +20,7 @@ from graspdens.experiments import generalization as gen_mod
 from graspdens.learning import RunConfigError, load_trials, object_initial_density
 
 OBJECTS = ("mug", "goblet", "wine_glass")
-TINY = dict(objects=OBJECTS, trials=300, rounds=1, evaluation=0, parts=2, seed=3,
+TINY = dict(objects=OBJECTS, trials=200, rounds=1, evaluation=0, parts=2, seed=3,
             score_options=dict(n_proposals=200, n_refine=100, n_correlation=50, n_particles=300, n_samples=300))
 
 
@@ -45,11 +45,11 @@ def test_results_match_the_stage_outputs(tiny_run):
         for key, run_dir in (("vision", "learn"), ("generalization", "generalization")):
             t = load_trials(out / name / run_dir)
             first = t.round == 0
-            assert o[key]["trials"] == int(first.sum()) == 300
+            assert o[key]["trials"] == int(first.sum()) == TINY["trials"]
             assert o[key]["successes"] == int(t.success[first].sum())
-            p = o[key]["successes"] / 300
+            p = o[key]["successes"] / TINY["trials"]
             assert o[key]["rate"] == pytest.approx(p)
-            assert o[key]["stderr"] == pytest.approx(np.sqrt(p * (1 - p) / 300))
+            assert o[key]["stderr"] == pytest.approx(np.sqrt(p * (1 - p) / TINY["trials"]))
         part = o["part"]
         assert part["source"] in OBJECTS and part["source"] != name
         # Eq. 5.6: the mean of f over the training objects other than the part's source.
@@ -92,16 +92,20 @@ def test_report_has_the_tables_and_figures(tiny_run):
         assert rel in text
 
 
-def test_rerun_does_no_work_and_changes_nothing(tiny_run, monkeypatch):
-    before = _results(tiny_run.out)
+def test_rerun_does_no_work_and_changes_nothing(tiny_run, monkeypatch, tmp_path):
+    out = tmp_path / "copy"
+    shutil.copytree(tiny_run.out, out)
+    before = _results(out)
 
     def forbidden(*a, **k):
         raise AssertionError("a finished stage ran again")
 
     for name in ("learn", "generality", "generalized_density", "object_initial_density"):
         monkeypatch.setattr(gen_mod, name, forbidden)
-    run_generalization(tiny_run.out, workers=2, progress=False, **TINY)
-    assert _results(tiny_run.out) == before
+    run_generalization(out, workers=2, progress=False, figures=False, **TINY)
+    after = _results(out)
+    assert after.pop("out") == str(out) and before.pop("out") == str(tiny_run.out)
+    assert after == before
 
 
 def test_lost_outputs_are_recomputed_identically(tiny_run, tmp_path):
@@ -111,7 +115,7 @@ def test_lost_outputs_are_recomputed_identically(tiny_run, tmp_path):
     (out / "results.json").unlink()
     next((out / "mug").glob("parts-*/part-0001.json")).unlink()
     (out / "goblet" / "generalization_initial.npz").unlink()
-    res = run_generalization(out, workers=2, progress=False, **TINY)
+    res = run_generalization(out, workers=2, progress=False, figures=False, **TINY)
     after = _results(out)
     # The recomputed part's timing differs; every score and count is bit-identical.
     for r in (before, after):

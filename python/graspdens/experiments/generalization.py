@@ -209,9 +209,10 @@ def _cached_density(path: Path, make) -> SE3Density:
     return d
 
 
-def _finished_run(run_dir: Path, initial: SE3Density, cfg: GeneralizationConfig) -> dict | None:
-    """The summary of a complete exploration of ``initial`` with ``cfg``'s sizes in ``run_dir``, or
-    None (then :func:`learn` runs or resumes it — it also refuses a directory of another run)."""
+def _finished_run(name: str, run_dir: Path, initial: SE3Density, cfg: GeneralizationConfig) -> dict | None:
+    """The summary of a complete exploration of ``name`` from ``initial`` with ``cfg``'s sizes and
+    the default simulator in ``run_dir``, or None (then :func:`learn` runs or resumes it — it
+    also refuses a directory of another run)."""
     try:
         s = json.loads((run_dir / "summary.json").read_text())
     except (OSError, ValueError):
@@ -219,14 +220,19 @@ def _finished_run(run_dir: Path, initial: SE3Density, cfg: GeneralizationConfig)
     c = s.get("config", {})
     same = (c.get("initial") == density_fingerprint(initial) and c.get("trials") == cfg.trials
             and c.get("rounds") == cfg.rounds and c.get("seed") == cfg.seed
-            and c.get("evaluation") == cfg.evaluation)
+            and c.get("evaluation") == cfg.evaluation and c.get("bandwidth") == "success")
+    if same:  # the same simulator settings (a copied run may come from another configuration)
+        from ..grasp import GraspSimulator
+        from ..learning.runners import SimulatorRunner
+
+        same = c.get("runner") == SimulatorRunner(GraspSimulator(name)).describe()
     # A complete run whose trials all failed has no density.npz: a valid outcome (rate 0).
     return s if same and s.get("complete") else None
 
 
 def _explore(name: str, initial: SE3Density, run_dir: Path, cfg: GeneralizationConfig,
              workers: int | None, progress: bool) -> tuple[dict, SE3Density | None]:
-    s = _finished_run(run_dir, initial, cfg)
+    s = _finished_run(name, run_dir, initial, cfg)
     if s is None:
         learn(name, trials=cfg.trials, rounds=cfg.rounds, out=run_dir, seed=cfg.seed, workers=workers,
               evaluation=cfg.evaluation, initial=initial, progress=progress)
@@ -329,13 +335,14 @@ def _exploration_record(summary: dict) -> dict:
 
 
 def run_generalization(out: str | os.PathLike[str], config: GeneralizationConfig | None = None, *,
-                       workers: int | None = None, progress: bool = True, **options) -> GeneralizationResult:
+                       workers: int | None = None, progress: bool = True, figures: bool = True,
+                       **options) -> GeneralizationResult:
     """Run (or resume) the experiment of Section 5.4.2 into ``out`` (layout in the module doc).
 
     ``config`` or ``options`` (the fields of :class:`GeneralizationConfig`, e.g. ``trials=``,
     ``parts=``, ``seed=``); ``workers`` trial processes (None: one per core) never change the
     results. Returns the content of ``out/results.json`` and the per-object outputs; writes
-    ``out/report.md`` and ``out/figures/``. Raises :class:`~graspdens.learning.RunConfigError`
+    ``out/report.md`` and (with ``figures``; a few seconds of matplotlib) ``out/figures/``. Raises :class:`~graspdens.learning.RunConfigError`
     when ``out`` holds an experiment of another configuration.
     """
     if config is not None and options:
@@ -401,7 +408,7 @@ def run_generalization(out: str | os.PathLike[str], config: GeneralizationConfig
     result = GeneralizationResult(root, cfg, results, runs)
     from .report import write_report
 
-    write_report(result)
+    write_report(result, figures=figures)
     _say(progress, f"wrote {root / 'results.json'} and {root / 'report.md'}")
     return result
 

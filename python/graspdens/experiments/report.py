@@ -119,12 +119,14 @@ def report_text(result) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_report(result) -> None:
-    """Write ``report.md`` and its figures into ``result.out``."""
+def write_report(result, *, figures: bool = True) -> None:
+    """Write ``report.md`` and (with ``figures``) its figures into ``result.out``."""
     from .figures import write_figures
 
-    try:
-        result.figures = write_figures(result)
-    except ImportError:  # matplotlib missing: the tables alone
-        result.figures = {}
+    result.figures = {}
+    if figures:
+        try:
+            result.figures = write_figures(result)
+        except ImportError:  # matplotlib missing: the tables alone
+            pass
     atomic_write_text(result.out / "report.md", report_text(result))
