@@ -156,7 +156,7 @@ def _turned(pose: np.ndarray, centre: np.ndarray, angles: np.ndarray) -> np.ndar
 def estimate_pose_on_table(model, scene, vertices, *, prior: str = "upright", chains: int = 8,
                            seed: int = 0, viewpoint=None, scan_points=None, gap: float | None = None,
                            yaw_steps: int = 36, voxel: float | None = None,
-                           n_sites: int = 3) -> TablePoseEstimate:
+                           n_sites: int = 3, refine: bool = True) -> TablePoseEstimate:
     """Pose of ``model`` (object frame) in ``scene`` (table frame, table top ``z = 0``) under a
     support prior (module doc).
 
@@ -231,7 +231,8 @@ def estimate_pose_on_table(model, scene, vertices, *, prior: str = "upright", ch
     finals = np.array(finals)
     total = explained.score(finals) + score(finals)
     k = int(np.argmax(total))
-    return TablePoseEstimate(finals[k], float(total[k]), est, prior, n)
+    best = explained.refine_planar(finals[k]) if refine else finals[k]
+    return TablePoseEstimate(best, float(total[k]), est, prior, n)
 
 
 def _grid(poses: np.ndarray, shifts: np.ndarray) -> np.ndarray:
@@ -260,7 +261,9 @@ class ExplainedScene:
         self.tree = cKDTree(pts)
         self.radius = float(np.linalg.norm(pts - pts.mean(axis=0), axis=1).max())
         self.centre = pts.mean(axis=0)
+        self.model_normals = model.particles[:, 3:6]
         self.scene = np.asarray(scene.particles[:, :3], dtype=np.float64)
+        self.scene_normals = np.asarray(scene.particles[:, 3:6], dtype=np.float64)
         self.tau, self.delta = float(tau), float(delta)
 
     def score(self, poses) -> np.ndarray:
@@ -280,3 +283,37 @@ class ExplainedScene:
             if e + u:
                 out[i] = (e - u) / (e + u)
         return out
+
+    def refine_planar(self, pose, iterations: int = 10) -> np.ndarray:
+        """Point-to-point ICP in the table plane: ``pose`` turned about the vertical and shifted
+        in x, y (z and the tilt kept) so that the scene particles within ``2 tau`` of the
+        model meet their nearest model particles in least squares (2-D Kabsch, ``iterations``
+        rounds, stopped when the step falls under 0.1 mm and 0.01°)."""
+        p = np.asarray(pose, dtype=np.float64).copy()
+        model = self.tree.data
+        for _ in range(iterations):
+            r = matrix_from_quat(p[3:])
+            local = (self.scene - p[:3]) @ r
+            d, idx = self.tree.query(local, k=8, distance_upper_bound=2 * self.tau)
+            # The nearest model particle whose normal agrees with the scene particle's (within
+            # 60°): a mug's outer wall must not be matched to the inner wall seen behind it.
+            found = np.isfinite(d)
+            agree = np.zeros_like(found)
+            safe = np.where(found, idx, 0)
+            agree[found] = np.einsum("ij,ij->i", self.model_normals[safe[found]],
+                                     np.repeat(self.scene_normals @ r, 8, axis=0).reshape(-1, 8, 3)[found]) > 0.5
+            first = np.argmax(agree, axis=1)
+            ok = agree[np.arange(len(agree)), first]
+            if ok.sum() < 10:
+                break
+            src = (model[safe[ok, first[ok]]] @ r.T + p[:3])[:, :2]      # matched model points (world)
+            dst = self.scene[ok, :2]
+            cs, cd = src.mean(axis=0), dst.mean(axis=0)
+            h = (src - cs).T @ (dst - cd)
+            ang = math.atan2(h[0, 1] - h[1, 0], h[0, 0] + h[1, 1])
+            rz = _rot_z(ang)
+            shift = cd - rz[:2, :2] @ cs
+            p = _pose(rz @ r, np.r_[rz[:2, :2] @ p[:2] + shift, p[2]])
+            if abs(ang) < math.radians(0.01) and np.linalg.norm(shift + (rz[:2, :2] - np.eye(2)) @ cs) < 1e-4:
+                break
+        return p
