@@ -448,3 +448,16 @@ def test_session_bad_inputs(mug, tmp_path):
     f.write_text("x")
     with pytest.raises(ValueError, match="not a directory"):
         robot_session(robot, d, 1, out=f)
+
+
+def test_upright_prior_finds_the_dropped_mug(mug):
+    # Drop 6 of the default scenario: the mug stands, handle partly seen. The upright prior
+    # (yaw sweep by scene explanation, planar ICP) recovers its pose to well under 1 cm / 15°,
+    # and the estimate stands on the table: axis vertical, base on z = 0.
+    robot = RobotScenario(mug)
+    seen = robot.perceive(6)
+    assert robot.pose_prior == "upright"
+    assert seen.pose_error[0] < 0.01 and seen.pose_error[1] < np.radians(15.0)
+    assert matrix_from_quat(seen.object_pose[3:])[2, 2] > 1 - 1e-9
+    z = transform_points(seen.object_pose, mug.vertices)[:, 2]
+    assert abs(z.min()) < 1e-9
