@@ -9,9 +9,10 @@ are unknown. Every view is a point cloud in its own sensor frame (sensor at the 
    model in the fused model; the best few candidates are then refined by point-to-plane ICP
    (:mod:`.icp`) on finer point sets (half-voxel grid) and the best-fitting one is kept;
 2. **checked** (:class:`ViewFit`): the fraction of its points that lie on the model
-   (``overlap``), their point-to-plane RMS, and the fraction of model points that the view's
-   sensor would have had to see *through* (``free_space``: model points in front of the view's
-   measured surface along the same ray). A view that does not reach ``min_overlap`` or exceeds
+   (``overlap``), their point-to-plane RMS, and the free-space conflict (``free_space``): the
+   fraction of model points the view's sensor would have had to see *through* (in front of its
+   measured surface along the same rays), or of the view's points a fused view's sensor saw
+   through, whichever is larger. A view that does not reach ``min_overlap`` or exceeds
    ``max_rms`` or ``max_free_space`` is put back and retried after other views have grown the
    model; one that never fits is reported in ``rejected``, not fused;
 3. **fused**: its points, with normals estimated by PCA and oriented towards its sensor — which
@@ -52,8 +53,10 @@ MAX_VIEWS = 256
 class ViewFit:
     """How view ``index`` fits the model: ``accepted``; ``overlap`` (fraction of its points
     within 1.5 voxels of the model with normals within 45°), ``rms`` (metres, point-to-plane
-    over those points), ``free_space`` (fraction of the model's points, among those inside the
-    view's field of rays, lying more than 2 voxels in front of the surface the view measured),
+    over those points), ``free_space`` (free-space conflict, the larger of: the fraction of the
+    model's points inside the view's field of rays lying more than 2 voxels in front of the
+    surface the view measured, and the fraction of the view's points lying so in front of what
+    a fused view measured),
     ``attempts`` (alignments tried) and ``reason`` (why it was rejected; ``""`` if accepted).
     All measured at the view's final pose (the last attempt's for a rejected view)."""
 
@@ -303,8 +306,10 @@ def learn_model(views, *, voxel: float | None = None, viewpoints=None, seed: int
     for name, val, lo, hi in (("refine_rounds", refine_rounds, 0, 20), ("candidates", candidates, 1, 64)):
         if isinstance(val, bool) or not isinstance(val, (int, np.integer)) or not lo <= val <= hi:
             raise ValueError(f"{name} must be an int in [{lo}, {hi}], got {val!r}")
-    if appearance not in (None, False):
+    if appearance is not None and appearance is not False:
         raise ValueError("appearance must be None (use the views' colours) or False")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
+        raise TypeError(f"seed must be an int, got {type(seed).__name__}")
     prepared, voxel = _prepare(views, viewpoints, voxel, k)
     rms_limit = MAX_RMS_VOXELS * voxel if max_rms is None else float(max_rms)
     if not rms_limit > 0:
