@@ -1,6 +1,18 @@
 //! Criterion benchmarks of the kernels: evaluation (linear and kd-tree) and sampling of an SE(3)
 //! density, the issue's setting: particles uniform in a 0.2 m cube, σ_t = 5 mm, σ_r = 0.3 rad,
 //! queries drawn from the density. Single-threaded (one query or draw per iteration).
+//!
+//! Before/after in one go: criterion keeps named baselines under `$CRITERION_HOME`. Run this
+//! bench in a checkout of the old commit with `--save-baseline before`, then here with
+//! `--baseline before` (same `CRITERION_HOME`); criterion prints the change of every benchmark:
+//!
+//! ```text
+//! git archive OLD | tar -x -C /tmp/old && cp -r .cargo /tmp/old/
+//! (cd /tmp/old && CRITERION_HOME=/tmp/crit cargo bench -p graspdens-core --bench kernels -- \
+//!     --warm-up-time 1 --measurement-time 3 --save-baseline before 'kdtree/10000$|sample')
+//! CRITERION_HOME=/tmp/crit cargo bench -p graspdens-core --bench kernels -- \
+//!     --warm-up-time 1 --measurement-time 3 --baseline before 'kdtree/10000$|sample'
+//! ```
 
 use criterion::{black_box, criterion_group, criterion_main, BenchmarkId, Criterion};
 use graspdens_core::rng::Rng;

@@ -4,8 +4,9 @@
 //! Points are stored cell by cell, cells in `(x, y, z)` lexicographic order, so the cells of one
 //! `(x, y)` column that a ball crosses are one contiguous range of points: a query visits at most
 //! `(2r/h + 2)²` columns, trims each column's z-range to the ball's chord there, and hands out
-//! ranges — no tree to walk, no unpredictable pruning branch per node. With cells as wide as the
-//! radius a query hands out ≈ 7 ranges holding ≈ 4–5 times the points inside the ball.
+//! ranges — no tree to walk, no unpredictable pruning branch per node. Cells are one radius wide
+//! for sparse sets (a query then hands out ≈ 7 ranges holding ≈ 4–5 times the points inside
+//! the ball) and finer for dense ones, see [`cells_per_radius`].
 //!
 //! The number of cells is capped (a few per point): for point sets spread far wider than the
 //! radius (a scene of kilometres with millimetre kernels) the cells grow and a query scans more
@@ -13,10 +14,24 @@
 
 use crate::rotation::Vec3;
 
-/// Cells per query radius along an axis. Finer cells scan fewer points but hand out more, shorter
-/// ranges, each with a fixed cost; measured at 10⁴ particles (σ_t = 5 mm, cutoff 4–5), 1 beats
-/// 0.75, 1.5, 2 and 3.
-pub const CELLS_PER_RADIUS: f64 = 1.0;
+/// Cells per query radius along an axis, chosen from the expected number of particles in a
+/// query's ball, `ν = n·r³/V` (`V` the points' box volume). Finer cells scan fewer points but
+/// hand out more, shorter ranges, each with a fixed cost (≈ 150 instructions against ≈ 10 per
+/// scanned point); per unit `r³ρ` a query scans ≈ 19 / 10 / 7 points at 1 / 2 / 3 cells per
+/// radius and meets ≈ 7 / 19 / 40 ranges, so 2 pays from `ν ≈ 20`, 3 from `ν ≈ 100`
+/// (measured: 10⁴ particles in a 0.2 m cube at σ_t = 5 mm, c = 5 has `ν ≈ 20`; 10⁵ has 195).
+fn cells_per_radius(n: usize, radius: f64, lo: &Vec3, hi: &Vec3) -> f64 {
+    let volume: f64 = (0..3).map(|k| (hi[k] - lo[k]).max(radius)).product();
+    let nu = n as f64 * radius.powi(3) / volume;
+    if nu < 20.0 {
+        1.0
+    } else if nu < 100.0 {
+        2.0
+    } else {
+        3.0
+    }
+}
+
 /// At most this many cells per point (and at least [`MIN_CELL_CAP`] in all).
 const CELLS_PER_POINT: usize = 8;
 const MIN_CELL_CAP: usize = 1 << 12;
@@ -52,7 +67,7 @@ impl CellGrid {
         let cells_along = |h: f64| -> [f64; 3] {
             [0, 1, 2].map(|k| ((hi[k] - lo[k]) / h).floor() + 1.0)
         };
-        let mut h = radius / CELLS_PER_RADIUS;
+        let mut h = radius / cells_per_radius(points.len(), radius, &lo, &hi);
         // Grow the cells until their number fits the cap (products in f64: no overflow).
         while {
             let n = cells_along(h);

@@ -112,3 +112,51 @@ fn gaussian_portable<O: Orientation>(
     }
     sum
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::kernel::KernelKind;
+    use crate::manifold::Quaternion;
+    use crate::rng::Rng;
+
+    /// The AVX2 build and the portable build give the same bits (no contraction, same order),
+    /// and both equal the plain sum of the kept kernels.
+    #[test]
+    fn vector_builds_agree_bit_for_bit_with_the_plain_sum() {
+        let mut rng = Rng::stream(8, 0);
+        let n = 3000;
+        let pos: Vec<Vec3> = (0..n).map(|_| [0.0; 3].map(|_| 0.1 * rng.uniform())).collect();
+        let ori: Vec<[f64; 4]> = (0..n).map(|_| Quaternion::sample_uniform(&mut rng)).collect();
+        let w: Vec<f64> = (0..n).map(|_| rng.uniform()).collect();
+        let k = Kernel::<Quaternion>::new(KernelKind::Gaussian, 0.005, 0.3, 5.0).unwrap();
+        let grid = CellGrid::build(&pos, k.support_radius());
+        let o = grid.order();
+        let col = |f: &dyn Fn(usize) -> f64| -> Vec<f64> { o.iter().map(|&i| f(i as usize)).collect() };
+        let (x, y, z) = (col(&|i| pos[i][0]), col(&|i| pos[i][1]), col(&|i| pos[i][2]));
+        let q: Vec<Vec<f64>> = (0..4).map(|c| col(&|i| ori[i][c])).collect();
+        let wt = col(&|i| w[i]);
+        let cols = Columns { xyz: [&x, &y, &z], orientation: [&q[0], &q[1], &q[2], &q[3]], weights: &wt };
+        for _ in 0..200 {
+            let j = rng.below(n);
+            let p = [0.0; 3].map(|_| 0.01 * (rng.uniform() - 0.5));
+            let p = [pos[j][0] + p[0], pos[j][1] + p[1], pos[j][2] + p[2]];
+            let ob = Quaternion::sample_vmf(&ori[j], k.kappa, &mut rng);
+            let fast = gaussian(&grid, &cols, &k, &p, &ob);
+            let portable = gaussian_portable(&grid, &cols, &k, &p, &ob);
+            assert_eq!(fast.to_bits(), portable.to_bits());
+            // The plain sum over every particle with the same truncation, in storage order.
+            let mut plain = 0.0;
+            for s in 0..n {
+                let d2 = (x[s] - p[0]).powi(2) + (y[s] - p[1]).powi(2) + (z[s] - p[2]).powi(2);
+                let dot = q[0][s] * ob[0] + q[1][s] * ob[1] + q[2][s] * ob[2] + q[3][s] * ob[3];
+                let a = dot.abs().min(1.0);
+                let e = k.gaussian_exponent(d2, a);
+                if e >= k.min_exponent() {
+                    plain += wt[s] * k.truncated_gaussian_from_exponent(e, a);
+                }
+            }
+            assert!((fast - plain).abs() <= 1e-14 * plain.abs(), "{fast} vs {plain}");
+        }
+    }
+}
