@@ -138,7 +138,7 @@ def test_pose_on_stereo_edges_with_colour(cube, cube_views):
     model = one_sided(gd.visual.edge_model(cube, spacing=spacing))
     scene = one_sided(gd.visual.segment_model(segs.segments, spacing=spacing, appearance=segs.colours))
     truth = pose_from_matrix(np.linalg.inv(matrix_from_pose(pair.rig.pose)))  # cube -> left camera
-    est = gd.estimate_pose(model, scene, seed=0, method="reference", chains=4, steps=3000)
+    est = gd.estimate_pose(model, scene, seed=0, method="reference", chains=8, steps=3000)
     assert np.linalg.norm(est.pose[:3] - truth[:3]) < 5e-3
     assert np.degrees(rotation_distance(est.pose[3:], truth[3:])) < 5.0
     # Colour is what decides: colour-blind, a quarter turn about a face normal scores the same.
