@@ -38,7 +38,8 @@ fn density(n: usize) -> SE3Density {
 }
 
 fn queries(d: &SE3Density, m: usize) -> Vec<([f64; 3], [f64; 4])> {
-    d.sample(m, 1).unwrap()
+    d.sample(m, 1)
+        .unwrap()
         .chunks_exact(7)
         .map(|r| ([r[0], r[1], r[2]], [r[3], r[4], r[5], r[6]]))
         .collect()

@@ -83,7 +83,11 @@ mod tests {
             } else {
                 // 5 binomial standard deviations.
                 let sd = (n as f64 * p * (1.0 - p)).sqrt();
-                assert!((*c as f64 - n as f64 * p).abs() < 5.0 * sd, "{c} vs {}", n as f64 * p);
+                assert!(
+                    (*c as f64 - n as f64 * p).abs() < 5.0 * sd,
+                    "{c} vs {}",
+                    n as f64 * p
+                );
             }
         }
     }

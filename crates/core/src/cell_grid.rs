@@ -64,9 +64,8 @@ impl CellGrid {
             }
         }
         let cap = (CELLS_PER_POINT * points.len()).max(MIN_CELL_CAP) as f64;
-        let cells_along = |h: f64| -> [f64; 3] {
-            [0, 1, 2].map(|k| ((hi[k] - lo[k]) / h).floor() + 1.0)
-        };
+        let cells_along =
+            |h: f64| -> [f64; 3] { [0, 1, 2].map(|k| ((hi[k] - lo[k]) / h).floor() + 1.0) };
         let mut h = radius / cells_per_radius(points.len(), radius, &lo, &hi);
         // Grow the cells until their number fits the cap (products in f64: no overflow).
         while {
@@ -99,7 +98,15 @@ impl CellGrid {
         }
         let largest = lo.iter().chain(&hi).fold(h, |m, x| m.max(x.abs()));
         let tol = 1e-12 * largest;
-        CellGrid { lo, h, inv_h, tol, dims, starts, order }
+        CellGrid {
+            lo,
+            h,
+            inv_h,
+            tol,
+            dims,
+            starts,
+            order,
+        }
     }
 
     /// Original indices of the points, in storage order.
@@ -125,7 +132,17 @@ impl CellGrid {
             .cell_span(0, p[0] - radius, p[0] + radius)
             .zip(self.cell_span(1, p[1] - radius, p[1] + radius));
         let ((x0, x1), (y0, y1)) = spans.unwrap_or(((1, 0), (0, 0)));
-        RangesNear { grid: self, p, r2: radius * radius, ix: x0, x1, iy: y0, y0, y1, dx2: self.gap(0, x0.min(self.dims[0] - 1), p[0]).powi(2) }
+        RangesNear {
+            grid: self,
+            p,
+            r2: radius * radius,
+            ix: x0,
+            x1,
+            iy: y0,
+            y0,
+            y1,
+            dx2: self.gap(0, x0.min(self.dims[0] - 1), p[0]).powi(2),
+        }
     }
 
     /// Cells `[i0, i1]` along `axis` meeting `[a, b]`, or `None` when the interval misses the grid.
@@ -139,7 +156,11 @@ impl CellGrid {
         if t1 < 0.0 || t0 >= n as f64 {
             return None;
         }
-        let i0 = if t0 > 0.0 { (t0 as usize).min(n - 1) } else { 0 };
+        let i0 = if t0 > 0.0 {
+            (t0 as usize).min(n - 1)
+        } else {
+            0
+        };
         Some((i0, (t1 as usize).min(n - 1)))
     }
 
@@ -151,8 +172,16 @@ impl CellGrid {
     fn gap(&self, axis: usize, i: usize, x: f64) -> f64 {
         let a = self.lo[axis] + i as f64 * self.h;
         let b = a + self.h;
-        let below = if i == 0 { 0.0 } else { (a - x - self.tol).max(0.0) };
-        let above = if i + 1 == self.dims[axis] { 0.0 } else { (x - b - self.tol).max(0.0) };
+        let below = if i == 0 {
+            0.0
+        } else {
+            (a - x - self.tol).max(0.0)
+        };
+        let above = if i + 1 == self.dims[axis] {
+            0.0
+        } else {
+            (x - b - self.tol).max(0.0)
+        };
         below + above
     }
 }
@@ -214,7 +243,12 @@ mod tests {
 
     fn brute(pts: &[Vec3], q: &Vec3, r: f64) -> Vec<u32> {
         (0..pts.len() as u32)
-            .filter(|&i| (0..3).map(|k| (pts[i as usize][k] - q[k]).powi(2)).sum::<f64>() <= r * r)
+            .filter(|&i| {
+                (0..3)
+                    .map(|k| (pts[i as usize][k] - q[k]).powi(2))
+                    .sum::<f64>()
+                    <= r * r
+            })
             .collect()
     }
 
@@ -250,7 +284,11 @@ mod tests {
         }
         // Queries inside, near and far outside the points' box.
         for _ in 0..100 {
-            let q = [1.6 * rng.uniform() - 0.3, 1.6 * rng.uniform() - 0.3, 0.6 * rng.uniform() - 0.25];
+            let q = [
+                1.6 * rng.uniform() - 0.3,
+                1.6 * rng.uniform() - 0.3,
+                0.6 * rng.uniform() - 0.25,
+            ];
             assert_eq!(query(&grid, &pts, &q, r), brute(&pts, &q, r));
         }
         assert!(query(&grid, &pts, &[10.0, 0.5, 0.05], r).is_empty());
@@ -265,7 +303,12 @@ mod tests {
         let r = 1e-3;
         let grid = CellGrid::build(&pts, r);
         assert!(grid.starts.len() <= MIN_CELL_CAP.max(CELLS_PER_POINT * pts.len()) + 1);
-        for q in [[0.0, 0.0, 0.0], [5e-4, 5e-4, 0.0], [1000.0, 1000.0, 1000.0], [500.0, 0.0, 0.0]] {
+        for q in [
+            [0.0, 0.0, 0.0],
+            [5e-4, 5e-4, 0.0],
+            [1000.0, 1000.0, 1000.0],
+            [500.0, 0.0, 0.0],
+        ] {
             assert_eq!(query(&grid, &pts, &q, r), brute(&pts, &q, r));
         }
     }

@@ -187,7 +187,8 @@ impl<O: Orientation> Kernel<O> {
     #[inline(always)]
     pub fn truncated_gaussian_from_exponent(&self, e: f64, a: f64) -> f64 {
         let far = e - 2.0 * self.kappa * a;
-        e.exp() + if far >= self.min_exponent { far.exp() } else { 0.0 }
+        let far_lobe = if far >= self.min_exponent { far.exp() } else { 0.0 };
+        e.exp() + far_lobe
     }
 
     /// Smallest exponent the truncated Gaussian kernel keeps, `−c²/2`.

@@ -94,7 +94,12 @@ fn gaussian_portable<O: Orientation>(
             let len = (range_end - start).min(BLOCK);
             let end = start + len;
             let (x, y, z) = (&xs[start..end], &ys[start..end], &zs[start..end]);
-            let (q0, q1, q2, q3) = (&o0[start..end], &o1[start..end], &o2[start..end], &o3[start..end]);
+            let (q0, q1, q2, q3) = (
+                &o0[start..end],
+                &o1[start..end],
+                &o2[start..end],
+                &o3[start..end],
+            );
             let (e, near) = (&mut e[..len], &mut near[..len]);
             for j in 0..len {
                 let d2 = (x[j] - p[0]).powi(2) + (y[j] - p[1]).powi(2) + (z[j] - p[2]).powi(2);
@@ -126,17 +131,30 @@ mod tests {
     fn vector_builds_agree_bit_for_bit_with_the_plain_sum() {
         let mut rng = Rng::stream(8, 0);
         let n = 3000;
-        let pos: Vec<Vec3> = (0..n).map(|_| [0.0; 3].map(|_| 0.1 * rng.uniform())).collect();
-        let ori: Vec<[f64; 4]> = (0..n).map(|_| Quaternion::sample_uniform(&mut rng)).collect();
+        let pos: Vec<Vec3> = (0..n)
+            .map(|_| [0.0; 3].map(|_| 0.1 * rng.uniform()))
+            .collect();
+        let ori: Vec<[f64; 4]> = (0..n)
+            .map(|_| Quaternion::sample_uniform(&mut rng))
+            .collect();
         let w: Vec<f64> = (0..n).map(|_| rng.uniform()).collect();
         let k = Kernel::<Quaternion>::new(KernelKind::Gaussian, 0.005, 0.3, 5.0).unwrap();
         let grid = CellGrid::build(&pos, k.support_radius());
         let o = grid.order();
-        let col = |f: &dyn Fn(usize) -> f64| -> Vec<f64> { o.iter().map(|&i| f(i as usize)).collect() };
-        let (x, y, z) = (col(&|i| pos[i][0]), col(&|i| pos[i][1]), col(&|i| pos[i][2]));
+        let col =
+            |f: &dyn Fn(usize) -> f64| -> Vec<f64> { o.iter().map(|&i| f(i as usize)).collect() };
+        let (x, y, z) = (
+            col(&|i| pos[i][0]),
+            col(&|i| pos[i][1]),
+            col(&|i| pos[i][2]),
+        );
         let q: Vec<Vec<f64>> = (0..4).map(|c| col(&|i| ori[i][c])).collect();
         let wt = col(&|i| w[i]);
-        let cols = Columns { xyz: [&x, &y, &z], orientation: [&q[0], &q[1], &q[2], &q[3]], weights: &wt };
+        let cols = Columns {
+            xyz: [&x, &y, &z],
+            orientation: [&q[0], &q[1], &q[2], &q[3]],
+            weights: &wt,
+        };
         for _ in 0..200 {
             let j = rng.below(n);
             let p = [0.0; 3].map(|_| 0.01 * (rng.uniform() - 0.5));
@@ -156,7 +174,10 @@ mod tests {
                     plain += wt[s] * k.truncated_gaussian_from_exponent(e, a);
                 }
             }
-            assert!((fast - plain).abs() <= 1e-14 * plain.abs(), "{fast} vs {plain}");
+            assert!(
+                (fast - plain).abs() <= 1e-14 * plain.abs(),
+                "{fast} vs {plain}"
+            );
         }
     }
 }

@@ -25,7 +25,8 @@ fn default_cutoff_keeps_relative_error_below_one_percent_above_one_percent_of_th
     // same particles with 1.5× and 2× wider kernels), where many dropped tails add up.
     let mut points = d.sample(1000, 1).unwrap();
     for (k, f) in [1.5, 2.0].into_iter().enumerate() {
-        let wide = Kernel::new(KernelKind::Gaussian, f * st, f * sr, kernel::DEFAULT_CUTOFF).unwrap();
+        let wide =
+            Kernel::new(KernelKind::Gaussian, f * st, f * sr, kernel::DEFAULT_CUTOFF).unwrap();
         points.extend(d.with_kernel(wide).sample(2000, 2 + k as u64).unwrap());
     }
     let exact = d.evaluate(&points, EvalMethod::Linear, false).unwrap();
@@ -37,9 +38,16 @@ fn default_cutoff_keeps_relative_error_below_one_percent_above_one_percent_of_th
         assert!(*t <= e * (1.0 + 1e-12), "tree {t} above exact {e}");
         if *e >= 0.01 * max {
             checked += 1;
-            assert!((e - t) / e <= 0.01, "relative error {} at density {e} (max {max})", (e - t) / e);
+            assert!(
+                (e - t) / e <= 0.01,
+                "relative error {} at density {e} (max {max})",
+                (e - t) / e
+            );
         }
     }
     // The test means something only if the tails are well represented.
-    assert!(checked > 2000, "only {checked} points above 1 % of the maximum");
+    assert!(
+        checked > 2000,
+        "only {checked} points above 1 % of the maximum"
+    );
 }
