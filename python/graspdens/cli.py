@@ -30,7 +30,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.set_defaults(func=_demo)
     # Subcommands contributed by subpackages, each registering itself through add_parser().
     for module in ("graspdens.grasp.cli", "graspdens.pose_cli", "graspdens.learning.cli",
-                   "graspdens.learning.grasp_cli"):
+                   "graspdens.learning.grasp_cli", "graspdens.experiments.cli", "graspdens.views_cli"):
         try:
             mod = importlib.import_module(module)
         except ModuleNotFoundError as e:
