@@ -16,7 +16,8 @@ from graspdens.conventions import rotation_distance
 from graspdens.grasp.density import approach_poses
 from graspdens.learning.generalize import (
     LearnedObject, NoAlignmentError, Part, align_part, bhattacharyya, candidate_parts, generality,
-    generalized_density, max_distance, part_pose_likelihood, rank_parts, transfer_density,
+    generalized_density, max_distance, part_pose_likelihood, pose_hypotheses, rank_parts,
+    transfer_density,
 )
 
 IDENTITY = np.array([0, 0, 0, 1, 0, 0, 0.0])
@@ -106,13 +107,39 @@ def test_a_whole_object_overlaps_itself_most_at_the_identity(blob):
     assert d[0] >= d[1:].max()
 
 
-@pytest.mark.parametrize("seed", [0, 1])
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
 def test_a_part_cut_from_an_object_is_found_at_the_identity(blob, seed):
     part = candidate_parts(blob, 1, seed=seed, min_visual_particles=30)[0]
     best = align_part(part, blob.visual, seed=seed).best_pose
     # Within the visual kernel's reach: σ_t = 3 mm, σ_r = 0.3 rad.
     assert np.linalg.norm(best[:3]) < 0.005
     assert rotation_distance(best[3:], IDENTITY[3:]) < 0.15
+
+
+def test_point_pair_hypotheses_of_a_part_in_its_own_object_hold_the_identity(blob):
+    part = candidate_parts(blob, 1, seed=1, min_visual_particles=30)[0]
+    hyp = pose_hypotheses(part, blob.visual, n_anchors=32, seed=0)
+    assert hyp.shape[1] == 7 and 0 < len(hyp) <= 3 * 32
+    near = (np.linalg.norm(hyp[:, :3], axis=1) < 0.005) & (rotation_distance(hyp[:, 3:], IDENTITY[3:]) < 0.15)
+    assert near.mean() > 0.5  # every anchor lies on the part's own surface: most votes agree
+    assert pose_hypotheses(part, blob.visual, n_anchors=0).shape == (0, 7)
+    one = Part(gd.R3S2Density([[0, 0, 0, 0, 0, 1]], position_bandwidth=0.003, orientation_bandwidth=0.3), blob.grasp, np.zeros(3), 0.0, "blob")
+    assert pose_hypotheses(one, blob.visual).shape == (0, 7)  # one particle cannot vote
+
+
+@pytest.mark.parametrize("share", [0.5, 0.8])
+def test_hypothesis_centred_kernels_keep_the_importance_weights_unbiased(blob, share):
+    # As below, with c = 1 (∫ d_v = π/2), but round 1's kernels sit mostly on the point-pair
+    # hypotheses, centres computed from the data: weights d̂_v / q₁ with q₁ the whole mixture.
+    part = candidate_parts(blob, 1, seed=2, min_visual_particles=30)[0]
+    al = align_part(part, blob.visual, c=1, refine_rounds=1, n_proposals=500, n_refine=3000,
+                    refine_bandwidth=(0.02, 0.6), hypothesis_share=share, seed=4)
+    w = np.exp(al.log_weights[500:])
+    stderr = w.std(ddof=1) / math.sqrt(len(w))
+    # The broad target (c = 1) is covered by the 1 − share of kernels on the proposals: the
+    # spread grows with share (measured 3.6 % at 0.5, 5–6 % at 0.8 of π/2 for 3000 draws).
+    assert stderr < 0.08 * math.pi / 2
+    assert abs(w.mean() - math.pi / 2) < 4 * stderr
 
 
 def test_importance_weights_recover_the_mass_of_the_correlation(blob):
@@ -214,6 +241,10 @@ def test_bad_inputs_are_refused_with_clear_messages(blob):
         generalized_density([], blob.visual)
     with pytest.raises(ValueError, match="k = 2"):
         generalized_density([part], blob.visual, k=2)
+    with pytest.raises(ValueError, match="hypothesis_share"):
+        align_part(part, blob.visual, hypothesis_share=1.0)
+    with pytest.raises(ValueError, match="n_anchors"):
+        align_part(part, blob.visual, n_anchors=-1)
     with pytest.raises(ValueError, match="n_proposals"):
         align_part(part, blob.visual, n_proposals=0)
     with pytest.raises(TypeError, match="visual must be an R3S2Density"):

@@ -51,7 +51,7 @@ from ..learning.initial import object_initial_density
 from ..learning.parts import LearnedObject, Part, candidate_parts
 from ..learning.session import learn
 from ..learning.store import RunConfigError, atomic_write_text
-from ..learning.transfer import DEFAULT_C
+from ..learning.transfer import ALIGNMENT_VERSION, DEFAULT_C
 from .snap import snapped_density
 
 __all__ = ["DEFAULT_OBJECTS", "DEFAULT_PARTS", "DEFAULT_TRIALS", "DEFAULT_ROUNDS", "DEFAULT_EVALUATION",
@@ -254,7 +254,8 @@ def _ranking_key(cfg: GeneralizationConfig, novel: str, library: Sequence[Learne
     estimator options and each training object's visual model and comparison grasp density."""
     h = hashlib.sha256()
     h.update(json.dumps({"novel": novel, "parts": cfg.parts, "seed": cfg.seed, "c": cfg.c,
-                         "score_options": cfg.score_options}, sort_keys=True).encode())
+                         "score_options": cfg.score_options, "alignment": ALIGNMENT_VERSION},
+                        sort_keys=True).encode())
     for o in library:
         h.update(o.name.encode())
         h.update(density_fingerprint(o.grasp).encode())

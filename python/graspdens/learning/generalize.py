@@ -20,13 +20,13 @@ from .generality import Estimate, Generality, PairScore, bhattacharyya, generali
 from .initial import check_count, check_seed, check_visual_model
 from .parts import LearnedObject, Part, candidate_parts, max_distance, segment_part
 from .transfer import (DEFAULT_C, NoAlignmentError, PartAlignment, align_part, alignment_mixture,
-                       part_pose_likelihood, transfer_density)
+                       part_pose_likelihood, pose_hypotheses, transfer_density)
 
 __all__ = [
     "DEFAULT_C", "Estimate", "Generality", "LearnedObject", "NoAlignmentError", "PairScore", "Part",
     "PartAlignment", "align_part", "alignment_mixture", "bhattacharyya", "candidate_parts", "generality",
     "generalized_density", "max_distance", "part_object_score", "part_pose_likelihood", "rank_parts",
-    "segment_part", "transfer_density",
+    "pose_hypotheses", "segment_part", "transfer_density",
 ]
 
 

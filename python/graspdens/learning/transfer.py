@@ -52,11 +52,14 @@ from ..density import R3S2Density, SE3Density
 from .initial import check_count, check_positive, check_seed, check_visual_model
 from .parts import Part
 
-__all__ = ["DEFAULT_C", "NoAlignmentError", "PartAlignment", "align_part", "alignment_mixture",
-           "part_pose_likelihood", "transfer_density"]
+__all__ = ["ALIGNMENT_VERSION", "DEFAULT_C", "NoAlignmentError", "PartAlignment", "align_part", "alignment_mixture",
+           "part_pose_likelihood", "pose_hypotheses", "transfer_density"]
 
 #: The thesis' trade-off between robust prediction and generalisation (Section 5.3.2).
 DEFAULT_C = 5.0
+#: Version of the alignment sampler's draws: part scores cached by the experiment are keyed by
+#: it (2: point-pair hypotheses centre the first refinement round).
+ALIGNMENT_VERSION = 2
 #: ``∫_{SE(3)} d_v`` for normalised densities: the density of the proposals is ``d_v / (π/2)``.
 _CORRELATION_MASS = math.pi / 2
 _MAX_SAMPLES = 1_000_000
@@ -154,21 +157,68 @@ def _log_correlation_proposal(d: NDArray[np.float64]) -> NDArray[np.float64]:
         return np.log(d) - math.log(_CORRELATION_MASS)
 
 
-def _refinement_kernel(poses, log_w, position_bandwidth: float, orientation_bandwidth: float) -> SE3Density:
-    keep = np.isfinite(log_w)
-    w = np.exp(log_w[keep] - log_w[keep].max())
-    return SE3Density(poses[keep], w, position_bandwidth=position_bandwidth,
-                      orientation_bandwidth=orientation_bandwidth)
+def _refinement_kernel(poses, log_w, position_bandwidth: float, orientation_bandwidth: float,
+                       hypotheses=None, hypothesis_log_w=None, hypothesis_share: float = 0.0) -> SE3Density | None:
+    """The kernel density ``q_k`` of a refinement round: kernels (``σ_t``, ``σ_r``) at the weighted
+    poses so far, of mass ``1 − s``, and at the pose hypotheses, of mass ``s = hypothesis_share``
+    (each component ∝ its own weights; all the mass on the one that has any positive weight
+    when the other has none). One normalised :class:`SE3Density`, so ``q_k`` is known at every
+    pose it draws, whatever data its centres and their weights were computed from. ``None`` if
+    no centre has a positive weight."""
+    parts = [(poses, log_w, 1.0 - hypothesis_share)]
+    if hypotheses is not None and hypothesis_share > 0:
+        parts.append((hypotheses, hypothesis_log_w, hypothesis_share))
+    parts = [(x[np.isfinite(lw)], lw[np.isfinite(lw)], m) for x, lw, m in parts if np.isfinite(lw).any()]
+    if not parts:
+        return None
+    total = sum(m for _, _, m in parts)
+    lm = np.concatenate([lw - _logsumexp(lw) + math.log(m / total) for _, lw, m in parts])
+    return SE3Density(np.concatenate([x for x, _, _ in parts]), np.exp(lm - lm.max()),
+                      position_bandwidth=position_bandwidth, orientation_bandwidth=orientation_bandwidth)
+
+
+def _logsumexp(x: NDArray[np.float64]) -> float:
+    m = x.max()
+    return float(m + np.log(np.sum(np.exp(x - m))))
+
+
+def pose_hypotheses(part: Part, visual_model: R3S2Density, *, n_anchors: int = 64,
+                    seed: int = 0) -> NDArray[np.float64]:
+    """Point-pair-vote poses ``(k, 7)`` (part → object) of ``part`` in ``visual_model``
+    (:func:`graspdens.pose.point_pair_hypotheses`, the fast pose search's votes): up to three
+    per anchor, ``n_anchors`` object particles drawn without replacement (seeded). Empty
+    ``(0, 7)`` when ``n_anchors = 0`` or a model is too small to vote (fewer than
+    :data:`graspdens.pose.MIN_MODEL_PARTICLES` particles at distinct positions)."""
+    from ..pose import MIN_MODEL_PARTICLES, point_pair_hypotheses
+
+    _check_part(part)
+    check_visual_model(visual_model)
+    n = check_count(n_anchors, "n_anchors", lo=0, hi=_MAX_SAMPLES)
+    empty = np.empty((0, 7))
+    if n == 0:
+        return empty
+    for d in (part.visual, visual_model):
+        if len(d) < MIN_MODEL_PARTICLES or not np.ptp(d.positions, axis=0).any():
+            return empty
+    rng = np.random.default_rng(check_seed(seed))
+    anchors = np.sort(rng.choice(len(visual_model), size=min(n, len(visual_model)), replace=False))
+    _, poses, _ = point_pair_hypotheses(part.visual, visual_model, anchors, seed=check_seed(seed))
+    poses = np.asarray(poses, dtype=np.float64).reshape(-1, 7)
+    return poses[np.all(np.isfinite(poses), axis=1)]
 
 
 def align_part(part: Part, visual_model: R3S2Density, *, c: float = DEFAULT_C, n_proposals: int = 1000,
                refine_rounds: int = 2, n_refine: int = 500, n_correlation: int = 200,
-               refine_bandwidth: tuple[float, float] | None = None, seed: int = 0) -> PartAlignment:
+               refine_bandwidth: tuple[float, float] | None = None, n_anchors: int = 64,
+               hypothesis_share: float = 0.5, seed: int = 0) -> PartAlignment:
     """Importance sample of the poses of ``part`` in ``visual_model`` with target ``d_v^c``
     (module docstring, steps 1–3); seeded.
 
     ``refine_bandwidth`` ``(σ_t m, σ_r rad)`` of round 1 (default: twice the visual model's σ_t
-    and 0.2 rad), halved each later round. ``NoAlignmentError`` if every ``d̂_v`` is zero.
+    and 0.2 rad), halved each later round. ``n_anchors`` object particles vote point-pair pose
+    hypotheses (:func:`pose_hypotheses`; 0 = none) that take ``hypothesis_share`` of the first
+    refinement round's kernel mass, weighted ∝ ``d̂_v^c`` at them; they only centre kernels
+    and are never weighted poses themselves. ``NoAlignmentError`` if every ``d̂_v`` is zero.
     """
     _check_part(part)
     check_visual_model(visual_model)
@@ -177,6 +227,12 @@ def align_part(part: Part, visual_model: R3S2Density, *, c: float = DEFAULT_C, n
     rounds = check_count(refine_rounds, "refine_rounds", lo=0, hi=20)
     n1 = check_count(n_refine, "n_refine", hi=_MAX_SAMPLES)
     n_corr = check_count(n_correlation, "n_correlation", hi=_MAX_SAMPLES)
+    n_anchors = check_count(n_anchors, "n_anchors", lo=0, hi=_MAX_SAMPLES)
+    share = float(hypothesis_share) if isinstance(hypothesis_share, (int, float, np.floating, np.integer)) \
+        and not isinstance(hypothesis_share, bool) else None
+    if share is None or not 0.0 <= share < 1.0:
+        raise ValueError(f"hypothesis_share must be a number in [0, 1) (the cross-correlation poses keep "
+                         f"the rest of the kernel mass), got {hypothesis_share!r}")
     if refine_bandwidth is None:
         sigma_t, sigma_r = 2 * visual_model.position_bandwidth, 0.2
     else:
@@ -195,11 +251,18 @@ def align_part(part: Part, visual_model: R3S2Density, *, c: float = DEFAULT_C, n
     poses = sample_cross_correlation(part.visual, visual_model, n0, seed=seeds[1])
     d = likelihood(poses)
     log_q = _log_correlation_proposal(d)
+    hyp, hyp_log_w = None, None
+    if rounds > 0 and share > 0 and n_anchors > 0:
+        # A separate stream (key 2): adding hypotheses leaves the other draws' seeds unchanged.
+        hyp = pose_hypotheses(part, visual_model, n_anchors=n_anchors, seed=_seeds(seed, 2, 1)[0] % 2**63)
+        with np.errstate(divide="ignore"):
+            hyp_log_w = c * np.log(likelihood(hyp)) if len(hyp) else np.empty(0)
     for k in range(rounds):
-        log_w = _log_weights(d, log_q, c)
-        if not np.isfinite(log_w).any():
+        # Hypotheses centre round 1 only; later rounds refine around its weighted draws.
+        q = _refinement_kernel(poses, _log_weights(d, log_q, c), sigma_t / 2**k, max(sigma_r / 2**k, 1e-3),
+                               hyp if k == 0 else None, hyp_log_w, share)
+        if q is None:
             break
-        q = _refinement_kernel(poses, log_w, sigma_t / 2**k, max(sigma_r / 2**k, 1e-3))
         new = q.sample(n1, seed=seeds[2 + k])
         with np.errstate(divide="ignore"):
             # Exact at its own draws (a truncated kd-tree sum could read 0 there).
