@@ -107,7 +107,15 @@ def pose_benchmark(name, mesh, result, cam0, voxel, diameter, n_scenes, seed) ->
     from graspdens import scenes
 
     mesh_model = visual.mesh_surface_model(mesh, voxel=voxel, seed=seed, appearance=False)
-    made = scenes.make_benchmark_scenes(mesh, "moderate", n_scenes, seed=seed)
+    setting = "moderate"
+    try:
+        made = scenes.make_benchmark_scenes(mesh, "moderate", n_scenes, seed=seed)
+    except RuntimeError:
+        # Some objects (a mug seen from above shows little of itself) cannot reach the bottom of
+        # the moderate occlusion range: fall back to a wider, unstratified range.
+        setting = "occlusion 0.45-0.85"
+        made = [scenes.make_cluttered_scene(mesh, seed=np.random.SeedSequence([seed, i]),
+                                            occlusion_range=(0.45, 0.85)) for i in range(n_scenes)]
     verts = np.asarray(mesh.vertices)
     if len(verts) > 5000:
         verts = verts[np.random.default_rng(0).choice(len(verts), 5000, replace=False)]
@@ -122,7 +130,7 @@ def pose_benchmark(name, mesh, result, cam0, voxel, diameter, n_scenes, seed) ->
             out[key].append(evaluate(matrix_from_pose(pose), gt, verts, diameter, symmetric=name in SYMMETRIC))
     return {"pose_success_fused": float(np.mean([r["success"] for r in out["fused"]])),
             "pose_success_mesh": float(np.mean([r["success"] for r in out["mesh"]])),
-            "pose_scenes": n_scenes, "pose_records": out}
+            "pose_scenes": n_scenes, "pose_setting": setting, "pose_records": out}
 
 
 def print_views(records) -> None:
