@@ -63,6 +63,8 @@ ALIGNMENT_VERSION = 2
 #: ``∫_{SE(3)} d_v`` for normalised densities: the density of the proposals is ``d_v / (π/2)``.
 _CORRELATION_MASS = math.pi / 2
 _MAX_SAMPLES = 1_000_000
+#: Most part particles that vote pose hypotheses (a weighted random subset of larger parts).
+_MAX_VOTING_PARTICLES = 500
 
 
 class NoAlignmentError(ValueError):
@@ -202,7 +204,14 @@ def pose_hypotheses(part: Part, visual_model: R3S2Density, *, n_anchors: int = 6
             return empty
     rng = np.random.default_rng(check_seed(seed))
     anchors = np.sort(rng.choice(len(visual_model), size=min(n, len(visual_model)), replace=False))
-    _, poses, _ = point_pair_hypotheses(part.visual, visual_model, anchors, seed=check_seed(seed))
+    model = part.visual
+    if len(model) > _MAX_VOTING_PARTICLES:
+        # The votes' cost grows with the part's size, their quality saturates long before
+        # (hypotheses are only kernel centres): a weighted subset without replacement.
+        keep = np.sort(rng.choice(len(model), size=_MAX_VOTING_PARTICLES, replace=False, p=model.weights))
+        model = R3S2Density(model.particles[keep], position_bandwidth=model.position_bandwidth,
+                            orientation_bandwidth=model.orientation_bandwidth)
+    _, poses, _ = point_pair_hypotheses(model, visual_model, anchors, seed=check_seed(seed))
     poses = np.asarray(poses, dtype=np.float64).reshape(-1, 7)
     return poses[np.all(np.isfinite(poses), axis=1)]
 
