@@ -241,3 +241,27 @@ def test_learn_command_on_the_mug(tmp_path):
     assert np.array_equal(load_trials(out).pose, pose)
     other = subprocess.run(cmd[:6] + ["700"] + cmd[7:], capture_output=True, text=True, timeout=300)
     assert other.returncode == 2 and "holds another run" in other.stderr
+
+
+def test_unreachable_grasps_fail_without_a_trial():
+    from graspdens.conventions import quat_from_axis_angle
+    from graspdens.learning import SimulatorRunner
+
+    sim = gd.grasp.GraspSimulator("mug")
+    up = np.r_[0.0, -0.09, 0.05, quat_from_axis_angle([1, 0, 0], -np.pi / 2)]   # approach along +y
+    tilt = [np.pi / 2 - 0.3, np.pi / 2 + 0.3]      # approach 0.3 rad below / above the horizontal
+    poses = []
+    for t in tilt:
+        q = quat_from_axis_angle([1, 0, 0], np.pi - t)   # hand +z tilted t from straight down (−z)
+        poses.append(np.r_[0.0, 0.0, 0.2, q])
+    runner = SimulatorRunner(sim, workers=1, max_approach_tilt=np.pi / 2)
+    assert runner.reachable(np.array(poses)).tolist() == [True, False]
+    with runner:
+        chunks = list(runner.run(np.vstack([poses, [up]])))
+    reasons = {}
+    for where, ok, eps, why in chunks:
+        idx = np.atleast_1d(np.arange(where, where + len(ok)) if np.ndim(where) == 0 else where)
+        reasons.update(dict(zip(idx.tolist(), why)))
+    assert reasons[1] == "unreachable" and reasons[0] != "unreachable" and reasons[2] != "unreachable"
+    with pytest.raises(ValueError, match="max_approach_tilt"):
+        SimulatorRunner(sim, max_approach_tilt=4.0)

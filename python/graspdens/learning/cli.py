@@ -11,7 +11,7 @@ import argparse
 import json
 import sys
 
-from .session import DEFAULT_EVALUATION, DEFAULT_ROUNDS, DEFAULT_TRIALS
+from .session import DEFAULT_EVALUATION, DEFAULT_ROUNDS, DEFAULT_TRIALS, ROBOT_APPROACH_TILT, ROBOT_TABLE
 
 __all__ = ["add_parser"]
 
@@ -32,6 +32,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=None, help="trial processes (default: one per core)")
     p.add_argument("--bandwidth", choices=("success", "likelihood"), default="success",
                    help="how bandwidths are chosen from the trials (default: success)")
+    p.add_argument("--robot", action="store_true",
+                   help="learn for the robot scenario: the object stands on a table (its base plane) and "
+                        "grasps approaching from below the horizontal fail unexecuted (docs/robot.md)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run_learn_command)
     return p
@@ -44,10 +47,11 @@ def run_learn_command(args) -> int:
     from .store import RunConfigError
 
     out = Path(args.out) if args.out else Path("out/learn") / Path(args.object).stem
+    robot = dict(simulator_options={"table": ROBOT_TABLE}, max_approach_tilt=ROBOT_APPROACH_TILT) if args.robot else {}
     try:
         res = learn(args.object, trials=args.trials, rounds=args.rounds, out=out, seed=args.seed,
                     workers=args.workers, evaluation=args.evaluation, bandwidth=args.bandwidth,
-                    progress=not args.no_progress)
+                    progress=not args.no_progress, **robot)
     except (ValueError, TypeError, FileNotFoundError, NotADirectoryError, RunConfigError) as exc:
         print(f"graspdens learn: error: {exc}", file=sys.stderr)
         return 2

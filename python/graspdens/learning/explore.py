@@ -307,10 +307,10 @@ def _run_round(runner, store, k, offset, poses, log_q, have: Trials | None, bar,
     todo = np.flatnonzero(~done)
     # Missing trials run in runs of consecutive indices, so each chunk maps to one file.
     for run in np.split(todo, np.flatnonzero(np.diff(todo) != 1) + 1) if len(todo) else []:
-        for start, ok, eps, why in runner.run(poses[run]):
-            idx = run[start:start + len(ok)]
+        for where, ok, eps, why in runner.run(poses[run]):
+            idx = run[np.asarray(where)] if np.ndim(where) else run[where:where + len(ok)]
             success[idx], epsilon[idx], reason[idx] = ok, eps, why
-            if store is not None:
+            if store is not None and len(idx):
                 store.write_chunk(k, offset + int(idx[0]), {
                     "index": offset + idx, "pose": poses[idx], "success": ok, "epsilon": eps,
                     "round": np.full(len(idx), k), "reason": np.asarray(why, dtype="<U20"),

@@ -1,8 +1,9 @@
 """Trial runners: what executes the grasps an exploration draws.
 
 A runner is a context manager with ``describe() -> dict`` (what the trials mean, part of a run's
-configuration) and ``run(poses) -> iterator of (start, success, epsilon, reason)`` yielding chunks
-of the ``(n, 7)`` poses in any order as they finish (``start`` indexes ``poses``).
+configuration) and ``run(poses) -> iterator of (where, success, epsilon, reason)`` yielding chunks
+of the ``(n, 7)`` poses in any order as they finish: ``where`` is the index in ``poses`` of the
+chunk's first trial (a run of consecutive trials) or an index array (any trials).
 
 * :class:`SimulatorRunner` — MuJoCo trials of a :class:`~graspdens.grasp.GraspSimulator` on a
   process pool kept alive across rounds (or Ray);
@@ -22,10 +23,20 @@ Chunk = tuple[int, NDArray[np.bool_], NDArray[np.float64], list]
 
 
 class SimulatorRunner:
-    """Grasp trials in MuJoCo (SPEC §6) with ``workers`` processes (None: one per core)."""
+    """Grasp trials in MuJoCo (SPEC §6) with ``workers`` processes (None: one per core).
+
+    ``max_approach_tilt`` (rad, optional): grasps whose approach axis (+z of the hand) is tilted
+    more than this from straight down (−z of the object frame) fail as ``"unreachable"``
+    without a trial — the arm's approach cone of the robot scenario (docs/robot.md) for an
+    object standing upright, so that a density learned for the robot holds only grasps it can
+    execute.
+    """
 
     def __init__(self, sim, *, workers: int | None = None, executor: str = "process",
-                 chunksize: int | None = None):
+                 chunksize: int | None = None, max_approach_tilt: float | None = None):
+        if max_approach_tilt is not None and not (0 < float(max_approach_tilt) <= np.pi):
+            raise ValueError(f"max_approach_tilt must be in (0, π] rad, got {max_approach_tilt!r}")
+        self.max_approach_tilt = None if max_approach_tilt is None else float(max_approach_tilt)
         self.sim = sim
         self.workers = workers
         self.executor = executor
@@ -33,8 +44,12 @@ class SimulatorRunner:
         self._pool = None
 
     def describe(self) -> dict:
-        cfg = {k: v for k, v in self.sim._config.items() if k != "geometry"}
-        return {"kind": "mujoco", "object": self.sim.object.name, **cfg}
+        cfg = {k: (np.asarray(v).tolist() if isinstance(v, np.ndarray) else v)
+               for k, v in self.sim._config.items() if k != "geometry"}
+        out = {"kind": "mujoco", "object": self.sim.object.name, **cfg}
+        if self.max_approach_tilt is not None:
+            out["max_approach_tilt"] = self.max_approach_tilt
+        return out
 
     def __enter__(self) -> SimulatorRunner:
         from ..grasp.parallel import TrialPool
@@ -48,11 +63,26 @@ class SimulatorRunner:
             self._pool.__exit__(*exc)
             self._pool = None
 
+    def reachable(self, poses: NDArray[np.float64]) -> NDArray[np.bool_]:
+        if self.max_approach_tilt is None:
+            return np.ones(len(poses), dtype=bool)
+        from ..conventions import matrix_from_quat
+
+        down = -matrix_from_quat(poses[:, 3:])[:, 2, 2]       # cos of the tilt from straight down
+        return down >= np.cos(self.max_approach_tilt) - 1e-12
+
     def run(self, poses: NDArray[np.float64]) -> Iterator[Chunk]:
         if self._pool is None:
             raise RuntimeError("use the runner in a with-block")
-        for start, results in self._pool.imap(poses, progress=False):
-            yield (start, np.array([r.success for r in results], dtype=bool),
+        ok = self.reachable(poses)
+        if not ok.all():
+            out = np.flatnonzero(~ok)
+            yield out[0], np.zeros(len(out), bool), np.zeros(len(out)), ["unreachable"] * len(out)
+        idx = np.flatnonzero(ok)
+        if len(idx) == 0:
+            return
+        for start, results in self._pool.imap(poses[idx], progress=False):
+            yield (idx[start:start + len(results)], np.array([r.success for r in results], dtype=bool),
                    np.array([r.epsilon for r in results], dtype=np.float64), [r.reason for r in results])
 
 

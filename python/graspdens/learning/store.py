@@ -3,8 +3,9 @@
 Layout of ``DIR``::
 
     config.json            what the run is (object, rounds, sizes, seed, ...): a rerun must match
-    trials/c-RRR-SSSSSSSS-EEEEEEEE.npz   a chunk of round RRR, trials SSSSSSSS..EEEEEEEE−1, written
-                           as soon as its trials finish (temporary file, fsync, atomic rename)
+    trials/c-RRR-FFFFFFFF-NNNNNNNN.npz   a chunk of round RRR: NNNNNNNN trials, the first of them
+                           trial FFFFFFFF (chunks are disjoint, so names are unique), written as
+                           soon as its trials finish (temporary file, fsync, atomic rename)
     trials/round-RRR.npz   a finished round, its chunks merged (then the chunks are removed)
     rounds/density-RRR.npz the density learned after round RRR (``gd.load_density``)
     density.npz            the final learned density
@@ -143,12 +144,12 @@ class TrialStore:
         return False
 
     # --- writing ------------------------------------------------------------------------------
-    def write_chunk(self, rnd: int, start: int, rows: dict) -> None:
-        """Write trials ``start .. start + len`` of round ``rnd`` (global indices in ``rows``)."""
+    def write_chunk(self, rnd: int, first: int, rows: dict) -> None:
+        """Write a chunk of round ``rnd``'s trials (global indices in ``rows``, the first ``first``)."""
         n = len(rows["index"])
         if n == 0:
             return
-        name = f"c-{rnd:03d}-{start:08d}-{start + n:08d}.npz"
+        name = f"c-{rnd:03d}-{first:08d}-{n:08d}.npz"
         data = {k: np.asarray(rows[k]) for k in _FIELDS}
         _atomic(self.trials_dir / name, lambda f: np.savez(f, **data))
 
