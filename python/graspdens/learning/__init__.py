@@ -27,6 +27,7 @@ from .initial_edges import edge_density, object_edge_density
 from .parts import LearnedObject, Part, candidate_parts
 from .reach import REJECTIONS, ReachModel, feasible_grasps
 from .robot import NO_FEASIBLE_GRASP, GraspChoice, RobotAttempt, RobotScenario, choose_grasp
+from .robot_session import SessionResult, load_session, robot_session
 from .runners import FunctionRunner, SimulatorRunner
 from .session import learn
 from .store import RunConfigError, Trials, load_trials
@@ -40,5 +41,5 @@ __all__ = [
     "load_trials", "log_mixture", "object_edge_density", "object_initial_density", "orient_outward",
     "select_bandwidths", "select_bandwidths_by_success", "success_integral", "truncate_log_weights",
     "vision_density", "LearnedObject", "Part", "candidate_parts", "bhattacharyya", "generality",
-    "rank_parts", "generalized_density",
+    "rank_parts", "generalized_density", "SessionResult", "load_session", "robot_session",
 ]
