@@ -15,13 +15,21 @@
   2. ``refine_rounds`` rounds of *refinement* (population Monte Carlo): ``n_refine`` poses from
      a kernel density ``q_k`` centred on the weighted poses so far (bandwidths ``refine_bandwidth``
      in round 1, halved each round) — random proposals rarely align a small part to better than
-     a few millimetres, and ``d_v^c`` is sharp;
+     a few millimetres, and ``d_v^c`` is sharp. Round 1's kernels also sit, with mass
+     ``hypothesis_share`` (½), on point-pair-vote pose hypotheses (:func:`pose_hypotheses`, the
+     fast pose search's votes, weighted ∝ ``d̂_v^c`` at them): random alignments of a small part
+     almost never land in the basin of its best pose (a 46 mm blob part: best ``d̂_v`` 430–960
+     against 9 500 at the identity), the votes do at once. The hypotheses only centre kernels:
+     ``q₁`` is still one normalised kernel density, known at every pose it draws;
   3. every pose ``y_i`` is weighted by the proposal it was drawn from,
      ``w_i = d̂_v(y_i)^c / q_k(y_i)`` (``q₀ = (2/π) d̂_v``): each round is then an unbiased
      importance sample, and so is their union; ``(1/N) Σ w_i`` estimates ``Z = ∫ d_v^c``
      (:attr:`PartAlignment.log_mass`). (Weighting every pose by the mixture of all rounds'
-     proposals — the balance heuristic — would be biased here: ``q_k`` is a kernel density
-     centred on the earlier poses, so it is inflated at them by its own kernels.)
+     proposals — the balance heuristic — would be biased here: ``q_k`` is built on the earlier
+     poses, so at each of them it holds that pose's own kernel, a term no independent draw
+     would meet; each earlier pose's weight is divided by a density inflated at it — measured
+     ``Z`` 90× too small. Per-round weights are unbiased because each round's draws are
+     independent given everything ``q_k`` was built from — the hypotheses included.)
 
   Then the density ``h`` (:func:`transfer_density`): ``n_particles`` poses ``y`` chosen by
   systematic resampling of the weights, each composed with a particle ``g`` of ``p_g`` chosen ∝
