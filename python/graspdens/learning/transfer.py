@@ -216,7 +216,8 @@ def pose_hypotheses(part: Part, visual_model: R3S2Density, *, n_anchors: int = 6
     if len(model) > _MAX_VOTING_PARTICLES:
         # The votes' cost grows with the part's size, their quality saturates long before
         # (hypotheses are only kernel centres): a weighted subset without replacement.
-        keep = np.sort(rng.choice(len(model), size=_MAX_VOTING_PARTICLES, replace=False, p=model.weights))
+        keep = np.sort(rng.choice(len(model), size=_MAX_VOTING_PARTICLES, replace=False,
+                                     p=model.weights / model.weights.sum()))
         model = R3S2Density(model.particles[keep], position_bandwidth=model.position_bandwidth,
                             orientation_bandwidth=model.orientation_bandwidth)
     _, poses, _ = point_pair_hypotheses(model, visual_model, anchors, seed=check_seed(seed))
