@@ -102,7 +102,10 @@ def main(argv=None) -> int:
     parts = candidate_parts(lib[0], args.parts, seed=0)
     pairs = [(p, o) for p in parts for o in lib[1:]]
     t = time.perf_counter()
-    ours = [part_object_score(p, o, c=5.0, seed=i, **SETTINGS).score.value for i, (p, o) in enumerate(pairs)]
+    # The numpy baseline mirrors the cross-correlation sampler step for step; the point-pair
+    # hypotheses that also seed the alignment (n_anchors) are off on both sides.
+    ours = [part_object_score(p, o, c=5.0, seed=i, n_anchors=0, **SETTINGS).score.value
+            for i, (p, o) in enumerate(pairs)]
     t_ours = time.perf_counter() - t
     t = time.perf_counter()
     base = [np_part_object_score(p, o, c=5.0, seed=i, **SETTINGS) for i, (p, o) in enumerate(pairs)]

@@ -19,7 +19,7 @@
 from .bandwidth import BandwidthChoice, select_bandwidths, select_bandwidths_by_success
 from .drop import DropResult, drop_object
 from .explore import ExplorationResult, RoundSummary, explore
-from .generality import bhattacharyya, generality, rank_parts
+from .generality import bhattacharyya, rank_parts
 from .generalize import generalized_density
 from .initial import object_initial_density, orient_outward, vision_density
 from .initial_demos import demonstration_density
@@ -40,6 +40,6 @@ __all__ = [
     "demonstration_density", "drop_object", "edge_density", "explore", "feasible_grasps", "learn",
     "load_trials", "log_mixture", "object_edge_density", "object_initial_density", "orient_outward",
     "select_bandwidths", "select_bandwidths_by_success", "success_integral", "truncate_log_weights",
-    "vision_density", "LearnedObject", "Part", "candidate_parts", "bhattacharyya", "generality",
+    "vision_density", "LearnedObject", "Part", "candidate_parts", "bhattacharyya",
     "rank_parts", "generalized_density", "SessionResult", "load_session", "robot_session",
 ]
