@@ -177,7 +177,7 @@ def test_bad_arguments(target):
     with pytest.raises(ValueError, match="n_points"):
         scenes.make_cluttered_scene(target, n_points=0, seed=0)
     with pytest.raises(ValueError, match="unknown setting"):
-        scenes.make_benchmark_scenes(target, "extreme", 1)
+        scenes.make_benchmark_scenes(target, "impossible", 1)
     with pytest.raises(RuntimeError, match="no layout"):
         scenes.make_cluttered_scene(target, occlusion_range=(0.0, 0.01), max_tries=3, seed=0,
                                     intrinsics=QVGA)

@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import os
 import secrets
-import tempfile
 from pathlib import Path
 from typing import ClassVar, TypeVar
 
@@ -38,6 +37,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from . import _core
+from ._atomic import atomic_write
 from .conventions import as_pose, real_array, real_scalar
 
 __all__ = ["DEFAULT_APPEARANCE_BANDWIDTH", "MAX_BYTES", "MAX_ROWS", "SE3Density", "R3S2Density", "load_density"]
@@ -300,21 +300,13 @@ class _Density:
         if path.suffix != ".npz":
             path = path.with_suffix(path.suffix + ".npz") if path.suffix else path.with_suffix(".npz")
         path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-        try:
-            with os.fdopen(fd, "wb") as f:
-                np.savez(
-                    f, format=np.array(_FORMAT), type=np.array(type(self).__name__),
-                    particles=self.particles, weights=self.weights,
-                    position_bandwidth=np.float64(self.position_bandwidth),
-                    orientation_bandwidth=np.float64(self.orientation_bandwidth),
-                    kernel=np.array(self.kernel), cutoff=np.float64(self.cutoff),
-                    **self._appearance_fields(),
-                )
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        fields = dict(format=np.array(_FORMAT), type=np.array(type(self).__name__),
+                      particles=self.particles, weights=self.weights,
+                      position_bandwidth=np.float64(self.position_bandwidth),
+                      orientation_bandwidth=np.float64(self.orientation_bandwidth),
+                      kernel=np.array(self.kernel), cutoff=np.float64(self.cutoff),
+                      **self._appearance_fields())
+        atomic_write(path, lambda f: np.savez(f, **fields))
         return path
 
     def _appearance_fields(self) -> dict:

@@ -50,7 +50,8 @@ from ..learning.generalize import generalized_density
 from ..learning.initial import object_initial_density
 from ..learning.parts import LearnedObject, Part, candidate_parts
 from ..learning.session import learn
-from ..learning.store import RunConfigError, atomic_write_text
+from .._atomic import atomic_write_text
+from ..learning.store import RunConfigError
 from ..learning.transfer import ALIGNMENT_VERSION, DEFAULT_C
 from .snap import snapped_density
 

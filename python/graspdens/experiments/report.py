@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from ..learning.store import atomic_write_text
+from .._atomic import atomic_write_text
 
 __all__ = ["THESIS_VISION", "THESIS_GENERALIZATION", "write_report", "report_text"]
 

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .._atomic import atomic_write, atomic_write_text
 from .simulator import Contacts, TrialResult
 
 __all__ = ["run_trials_checkpointed"]
@@ -59,7 +60,6 @@ def _unpack(z) -> list[TrialResult]:
 def run_trials_checkpointed(sim, poses: np.ndarray, out, *, workers=None, executor="process",
                             progress=True, chunksize=None) -> list:
     """``sim.trials(poses, out=DIR)``: :func:`~.parallel.run_trials` with results kept in ``out``."""
-    from ..learning.store import _atomic, atomic_write_text   # one atomic writer for the project
     from .parallel import TrialPool, _check_options, _useful_workers
 
     _check_options(workers, executor, chunksize)
@@ -103,6 +103,6 @@ def run_trials_checkpointed(sim, poses: np.ndarray, out, *, workers=None, execut
             for start, res in pool._imap(poses[run], progress, None):   # poses already validated
                 a = int(run[start])
                 data = _pack(res)
-                _atomic(root / f"chunk-{a:08d}-{a + len(res):08d}.npz", lambda f: np.savez(f, **data))
+                atomic_write(root / f"chunk-{a:08d}-{a + len(res):08d}.npz", lambda f: np.savez(f, **data))
                 results[a:a + len(res)] = res
     return results

@@ -12,12 +12,11 @@ number once and a reload reproduces every density to rounding.
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
+from .._atomic import atomic_write
 from ..conventions import compose_poses, invert_pose
 from ..density import R3S2Density, SE3Density
 from .model import HierarchicalModel, Part, _subset
@@ -50,14 +49,7 @@ def save_hierarchy(model: HierarchicalModel, path) -> Path:
         settings=np.array(json.dumps(model.settings)))
     if flat.appearance is not None:
         fields.update(appearance=flat.appearance, appearance_bandwidth=np.float64(flat.appearance_bandwidth))
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, **fields)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    atomic_write(path, lambda f: np.savez(f, **fields))
     return path
 
 

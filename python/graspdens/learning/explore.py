@@ -31,7 +31,8 @@ from numpy.typing import NDArray
 
 from ..density import SE3Density
 from .bandwidth import BandwidthChoice, select_bandwidths, select_bandwidths_by_success
-from .store import RunConfigError, Trials, TrialStore, atomic_write_text
+from .._atomic import atomic_write_text
+from .store import RunConfigError, Trials, TrialStore
 from .weights import (balance_log_weights, log_mixture, log_proposal_density, success_integral,
                       truncate_log_weights)
 

@@ -43,7 +43,8 @@ import numpy as np
 from ..density import SE3Density
 from .explore import density_fingerprint
 from .robot import EXCLUSION, RobotScenario, _derived
-from .store import RunConfigError, atomic_write_text
+from .._atomic import atomic_write_text
+from .store import RunConfigError
 
 __all__ = ["robot_session", "SessionResult", "load_session", "drop_seed", "add_successes"]
 

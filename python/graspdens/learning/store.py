@@ -21,14 +21,15 @@ from __future__ import annotations
 import json
 import os
 import re
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["Trials", "TrialStore", "load_trials", "atomic_write_text", "RunConfigError"]
+from .._atomic import atomic_write, atomic_write_text
+
+__all__ = ["Trials", "TrialStore", "load_trials", "RunConfigError"]
 
 _CHUNK = re.compile(r"^c-(\d{3})-(\d{8})-(\d{8})\.npz$")
 _ROUND = re.compile(r"^round-(\d{3})\.npz$")
@@ -67,39 +68,6 @@ class Trials:
 def _empty() -> Trials:
     return Trials(np.zeros(0, np.int64), np.zeros((0, 7)), np.zeros(0, bool), np.zeros(0),
                   np.zeros(0, np.int64), np.zeros(0, "<U1"), np.zeros(0))
-
-
-def _fsync_dir(path: Path) -> None:
-    try:
-        fd = os.open(path, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
-
-
-def _atomic(path: Path, write) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix="." + path.name, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    _fsync_dir(path.parent)
-
-
-def atomic_write_text(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` so that readers see the old file or the new one, never a part."""
-    _atomic(Path(path), lambda f: f.write(text.encode()))
 
 
 def _read_npz(path: Path) -> dict:
@@ -151,13 +119,13 @@ class TrialStore:
             return
         name = f"c-{rnd:03d}-{first:08d}-{n:08d}.npz"
         data = {k: np.asarray(rows[k]) for k in _FIELDS}
-        _atomic(self.trials_dir / name, lambda f: np.savez(f, **data))
+        atomic_write(self.trials_dir / name, lambda f: np.savez(f, **data))
 
     def merge_round(self, rnd: int) -> None:
         """Merge round ``rnd``'s chunks into one file, then remove the chunks."""
         t = self.load(rounds={rnd})
         data = {k: getattr(t, k) for k in _FIELDS}
-        _atomic(self.trials_dir / f"round-{rnd:03d}.npz", lambda f: np.savez(f, **data))
+        atomic_write(self.trials_dir / f"round-{rnd:03d}.npz", lambda f: np.savez(f, **data))
         for p in self._files():
             m = _CHUNK.match(p.name)
             if m and int(m.group(1)) == rnd:

@@ -23,13 +23,13 @@ colours are the median side colours. Output in the left camera frame (OpenCV axe
 """
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
 
+from .._atomic import atomic_write
 from .edges import EdgeMap, detect_edges
 
 __all__ = ["EdgeSegments", "match_edges", "pair_edges", "reconstruct_edges", "write_segments"]
@@ -199,7 +199,6 @@ def write_segments(path, segments, colours=None) -> Path:
     """Write segments ``(k, 2, 3)`` (metres) and optional colours ``(k, 6)`` in [0, 1] as the
     text format of :func:`graspdens.io.read_segments` (``x1 y1 z1 x2 y2 z2 [r1 g1 b1 r2 g2 b2]``,
     colours as floats), atomically."""
-    import tempfile
 
     seg = np.asarray(segments, dtype=np.float64)
     if seg.ndim != 3 or seg.shape[1:] != (2, 3) or not np.isfinite(seg).all():
@@ -213,14 +212,6 @@ def write_segments(path, segments, colours=None) -> Path:
         table = np.hstack([table, col])
         header += " r1 g1 b1 r2 g2 b2 (0-1)"
     out = Path(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            # No colour exceeds 1, so read_segments takes the block as 0-1 floats.
-            np.savetxt(f, table, fmt="%.9g", header=f"graspdens edge segments: {header}")
-        os.replace(tmp, out)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    # No colour exceeds 1, so read_segments takes the block as 0-1 floats.
+    atomic_write(out, lambda f: np.savetxt(f, table, fmt="%.9g", header=f"graspdens edge segments: {header}"))
     return out
