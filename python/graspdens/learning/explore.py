@@ -128,7 +128,7 @@ def _check_count(x, name: str, lo: int, hi: int) -> int:
 
 
 class _Learner:
-    """The successes so far with their log densities under every proposal, and the KDE of them.
+    """The proposals and successes so far, and the KDE of the successes (importance-weighted).
 
     A learned proposal is built on earlier successes, so at a success ``x_i`` it holds a kernel
     centred on ``x_i`` itself. Counting that self-kernel in ``q̄(x_i)`` would tie ``x_i``'s weight
@@ -142,8 +142,7 @@ class _Learner:
         self.fallback, self.seed, self.method = fallback, seed, method
         self.proposals: list[tuple[SE3Density, int]] = []   # (density, its particles = successes[:m])
         self.counts: list[int] = []
-        self.poses = np.zeros((0, 7))
-        self.log_q = np.zeros((0, 0))      # (proposals, successes)
+        self.poses = np.zeros((0, 7))      # the successes so far, in trial order
 
     def log_q_at(self, j: int, poses: NDArray[np.float64], ids: NDArray[np.int64]) -> NDArray[np.float64]:
         """``ln q_j`` at ``poses``, leaving out the kernel of success ``ids[i]`` (−1: none)."""
@@ -166,12 +165,7 @@ class _Learner:
         successes) and these ``successes`` came out."""
         self.proposals.append((proposal, own))
         self.counts.append(n)
-        s0 = len(self.poses)
         self.poses = np.vstack([self.poses, successes])
-        ids = np.arange(len(self.poses))
-        old = self.log_q_at(len(self.proposals) - 1, self.poses[:s0], ids[:s0])[None, :]
-        new = np.vstack([self.log_q_at(j, successes, ids[s0:]) for j in range(len(self.proposals))])
-        self.log_q = np.hstack([np.vstack([self.log_q, old]) if s0 else np.zeros((len(self.proposals), 0)), new])
 
     def trial_log_q(self, poses: NDArray[np.float64], success: NDArray[np.bool_]) -> NDArray[np.float64]:
         """Every trial's log density under every proposal; successes are the ``poses[success]``
@@ -186,7 +180,7 @@ class _Learner:
         log densities under every proposal, :meth:`trial_log_q`)."""
         if len(self.poses) == 0:
             return None, None
-        lw = truncate_log_weights(balance_log_weights(self.log_q, self.counts))
+        lw = truncate_log_weights(balance_log_weights(trial_log_q[:, ok], self.counts))
         if self.method == "success":
             density_lw = np.zeros(len(poses))
             density_lw[ok] = lw           # successes in trial order = self.poses in order
