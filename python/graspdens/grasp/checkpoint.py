@@ -17,7 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .._atomic import atomic_write, atomic_write_text
+from .._atomic import atomic_write
+from .._rundir import claim_directory
 from .simulator import Contacts, TrialResult
 
 __all__ = ["run_trials_checkpointed"]
@@ -64,20 +65,10 @@ def run_trials_checkpointed(sim, poses: np.ndarray, out, *, workers=None, execut
 
     _check_options(workers, executor, chunksize)
     root = Path(out)
-    if root.exists() and not root.is_dir():
-        raise NotADirectoryError(f"trial directory {root} exists and is not a directory")
-    ident = _identity(sim, poses)
-    idfile = root / "identity.json"
-    if idfile.exists():
-        try:
-            old = json.loads(idfile.read_text())
-        except (OSError, ValueError) as e:
-            raise ValueError(f"{idfile}: unreadable ({e})") from None
-        if old != ident:
-            raise ValueError(f"{root} holds trials of other poses or settings; use another directory")
-    else:
-        root.mkdir(parents=True, exist_ok=True)
-        atomic_write_text(idfile, json.dumps(ident, indent=2))
+    ident = json.loads(json.dumps(_identity(sim, poses)))
+    old = claim_directory(root, "identity.json", ident, what="trial directory")
+    if old is not None and old != ident:
+        raise ValueError(f"{root} holds trials of other poses or settings; use another directory")
     n = len(poses)
     results: list = [None] * n
     for p in sorted(root.iterdir()):

@@ -27,7 +27,8 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from .._atomic import atomic_write, atomic_write_text
+from .._atomic import atomic_write
+from .._rundir import claim_directory
 
 __all__ = ["Trials", "TrialStore", "load_trials", "RunConfigError"]
 
@@ -94,22 +95,19 @@ class TrialStore:
         A directory holding another configuration raises :class:`RunConfigError` naming the
         differences: resuming under other settings would mix two runs.
         """
-        path = self.root / "config.json"
         canonical = json.loads(json.dumps(config))
-        if path.exists():
-            try:
-                old = json.loads(path.read_text())
-            except (OSError, ValueError) as e:
-                raise RunConfigError(f"{path}: unreadable run configuration ({e})") from None
-            if old != canonical:
-                keys = sorted(k for k in set(old) | set(canonical) if old.get(k) != canonical.get(k))
-                diff = "; ".join(f"{k}: {old.get(k)!r} here, {canonical.get(k)!r} asked" for k in keys)
-                raise RunConfigError(f"{self.root} holds another run ({diff}); use another --out "
-                                     f"directory or the same settings to resume")
-            return True
-        self.root.mkdir(parents=True, exist_ok=True)
-        atomic_write_text(path, json.dumps(canonical, indent=2, sort_keys=True))
-        return False
+        try:
+            old = claim_directory(self.root, "config.json", canonical)
+        except ValueError as e:
+            raise RunConfigError(str(e)) from None
+        if old is None:
+            return False
+        if old != canonical:
+            keys = sorted(k for k in set(old) | set(canonical) if old.get(k) != canonical.get(k))
+            diff = "; ".join(f"{k}: {old.get(k)!r} here, {canonical.get(k)!r} asked" for k in keys)
+            raise RunConfigError(f"{self.root} holds another run ({diff}); use another --out "
+                                 f"directory or the same settings to resume")
+        return True
 
     # --- writing ------------------------------------------------------------------------------
     def write_chunk(self, rnd: int, first: int, rows: dict) -> None:
