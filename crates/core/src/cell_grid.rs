@@ -1,12 +1,18 @@
-//! A uniform grid of cubic cells over particle positions, for the fixed-radius queries of
+//! A uniform grid of box cells over particle positions, for the fixed-radius queries of
 //! truncated kernel sums (every query asks for the same radius `cσ_t`).
 //!
 //! Points are stored cell by cell, cells in `(x, y, z)` lexicographic order, so the cells of one
 //! `(x, y)` column that a ball crosses are one contiguous range of points: a query visits at most
 //! `(2r/h + 2)²` columns, trims each column's z-range to the ball's chord there, and hands out
-//! ranges — no tree to walk, no unpredictable pruning branch per node. Cells are one radius wide
-//! for sparse sets (a query then hands out ≈ 7 ranges holding ≈ 4–5 times the points inside
-//! the ball) and finer for dense ones, see [`cells_per_radius`].
+//! ranges — no tree to walk, no unpredictable pruning branch per node.
+//!
+//! Cells are anisotropic. Along x and y they are one radius wide for sparse sets and finer for
+//! dense ones ([`cells_per_radius`]): that side sets how many ranges a query hands out. Along z
+//! they are [`Z_SUBDIVISION`] times thinner: that side only sets how tightly a column's range is
+//! trimmed to the chord, and costs no extra range (a column's z-cells are contiguous), so thin
+//! z-cells are free apart from their start indices. With cubic cells of one radius a query
+//! scanned ≈ 19 points per unit `r³ρ`; with z-cells of r/16, ≈ 12 (10⁴ particles, see
+//! docs/densities.md).
 //!
 //! The number of cells is capped (a few per point): for point sets spread far wider than the
 //! radius (a scene of kilometres with millimetre kernels) the cells grow and a query scans more
@@ -14,12 +20,11 @@
 
 use crate::rotation::Vec3;
 
-/// Cells per query radius along an axis, chosen from the expected number of particles in a
-/// query's ball, `ν = n·r³/V` (`V` the points' box volume). Finer cells scan fewer points but
+/// Cells per query radius along x and y, chosen from the expected number of particles in a
+/// query's ball, `ν = n·r³/V` (`V` the points' box volume). Finer columns scan fewer points but
 /// hand out more, shorter ranges, each with a fixed cost (≈ 150 instructions against ≈ 10 per
-/// scanned point); per unit `r³ρ` a query scans ≈ 19 / 10 / 7 points at 1 / 2 / 3 cells per
-/// radius and meets ≈ 7 / 19 / 40 ranges, so 2 pays from `ν ≈ 20`, 3 from `ν ≈ 100`
-/// (measured: 10⁴ particles in a 0.2 m cube at σ_t = 5 mm, c = 5 has `ν ≈ 20`; 10⁵ has 195).
+/// scanned point), so finer columns pay only for dense sets (measured: 10⁴ particles in a 0.2 m
+/// cube at σ_t = 5 mm, c = 5 has `ν ≈ 20`; 10⁵ has 195).
 fn cells_per_radius(n: usize, radius: f64, lo: &Vec3, hi: &Vec3) -> f64 {
     let volume: f64 = (0..3).map(|k| (hi[k] - lo[k]).max(radius)).product();
     let nu = n as f64 * radius.powi(3) / volume;
@@ -32,6 +37,9 @@ fn cells_per_radius(n: usize, radius: f64, lo: &Vec3, hi: &Vec3) -> f64 {
     }
 }
 
+/// z-cells per x/y cell side (fewer when the cell cap is reached).
+pub const Z_SUBDIVISION: usize = 16;
+
 /// At most this many cells per point (and at least [`MIN_CELL_CAP`] in all).
 const CELLS_PER_POINT: usize = 8;
 const MIN_CELL_CAP: usize = 1 << 12;
@@ -40,9 +48,9 @@ const MIN_CELL_CAP: usize = 1 << 12;
 #[derive(Debug, Clone)]
 pub struct CellGrid {
     lo: Vec3,
-    /// Cell side, metres, and its inverse.
-    h: f64,
-    inv_h: f64,
+    /// Cell sides along x, y, z, metres, and their inverses.
+    h: Vec3,
+    inv_h: Vec3,
     /// Rounding allowance of the cell bounds (a few ulps of the largest coordinate), metres.
     tol: f64,
     dims: [usize; 3],
@@ -65,19 +73,27 @@ impl CellGrid {
         }
         let cap = (CELLS_PER_POINT * points.len()).max(MIN_CELL_CAP) as f64;
         let cells_along =
-            |h: f64| -> [f64; 3] { [0, 1, 2].map(|k| ((hi[k] - lo[k]) / h).floor() + 1.0) };
-        let mut h = radius / cells_per_radius(points.len(), radius, &lo, &hi);
-        // Grow the cells until their number fits the cap (products in f64: no overflow).
-        while {
+            |h: &Vec3| -> [f64; 3] { [0, 1, 2].map(|k| ((hi[k] - lo[k]) / h[k]).floor() + 1.0) };
+        let fits = |h: &Vec3| {
             let n = cells_along(h);
-            !(n[0] * n[1] * n[2] <= cap)
-        } {
-            h *= 1.25;
+            n[0] * n[1] * n[2] <= cap // products in f64: no overflow
+        };
+        let side = radius / cells_per_radius(points.len(), radius, &lo, &hi);
+        // Thinnest z-cells that fit the cap; if even cubic cells do not, grow them all.
+        let mut h = [side, side, side];
+        for sub in (0..=Z_SUBDIVISION.trailing_zeros()).rev().map(|b| (1usize << b) as f64) {
+            h[2] = side / sub;
+            if fits(&h) {
+                break;
+            }
         }
-        let dims = cells_along(h).map(|n| n as usize);
-        let inv_h = 1.0 / h;
+        while !fits(&h) {
+            h = h.map(|x| x * 1.25);
+        }
+        let dims = cells_along(&h).map(|n| n as usize);
+        let inv_h = h.map(|x| 1.0 / x);
         let cell_of = |p: &Vec3| -> usize {
-            let i = [0, 1, 2].map(|k| (((p[k] - lo[k]) * inv_h) as usize).min(dims[k] - 1));
+            let i = [0, 1, 2].map(|k| (((p[k] - lo[k]) * inv_h[k]) as usize).min(dims[k] - 1));
             (i[0] * dims[1] + i[1]) * dims[2] + i[2]
         };
         // Counting sort by cell; stable, so points of a cell keep their input order.
@@ -96,7 +112,7 @@ impl CellGrid {
             order[fill[c as usize] as usize] = i as u32;
             fill[c as usize] += 1;
         }
-        let largest = lo.iter().chain(&hi).fold(h, |m, x| m.max(x.abs()));
+        let largest = lo.iter().chain(&hi).fold(h[0], |m, x| m.max(x.abs()));
         let tol = 1e-12 * largest;
         CellGrid {
             lo,
@@ -151,8 +167,8 @@ impl CellGrid {
         // Cell coordinates; `as usize` truncates (= floor for non-negative values) and
         // saturates, without the libm call `floor` costs on baseline x86-64.
         let n = self.dims[axis];
-        let t0 = (a - self.lo[axis]) * self.inv_h;
-        let t1 = (b - self.lo[axis]) * self.inv_h;
+        let t0 = (a - self.lo[axis]) * self.inv_h[axis];
+        let t1 = (b - self.lo[axis]) * self.inv_h[axis];
         if t1 < 0.0 || t0 >= n as f64 {
             return None;
         }
@@ -170,8 +186,8 @@ impl CellGrid {
     /// to the cell by [`CellGrid::build`]'s arithmetic is never farther than it says.
     #[inline(always)]
     fn gap(&self, axis: usize, i: usize, x: f64) -> f64 {
-        let a = self.lo[axis] + i as f64 * self.h;
-        let b = a + self.h;
+        let a = self.lo[axis] + i as f64 * self.h[axis];
+        let b = a + self.h[axis];
         let below = if i == 0 {
             0.0
         } else {

@@ -101,12 +101,19 @@ fn gaussian_portable<O: Orientation>(
                 &o3[start..end],
             );
             let (e, near) = (&mut e[..len], &mut near[..len]);
+            // Pass 1 also counts the kept exponents (an integer sum: vectorised too), so the
+            // many blocks where nothing passes skip pass 2's per-particle branch altogether.
+            let mut kept = 0usize;
             for j in 0..len {
                 let d2 = (x[j] - p[0]).powi(2) + (y[j] - p[1]).powi(2) + (z[j] - p[2]).powi(2);
                 let dot = q0[j] * ob[0] + q1[j] * ob[1] + q2[j] * ob[2] + q3[j] * ob[3];
                 let a = dot.abs().min(1.0);
                 near[j] = a;
                 e[j] = k.gaussian_exponent(d2, a);
+                kept += (e[j] >= min_e) as usize;
+            }
+            if kept == 0 {
+                continue;
             }
             for j in 0..len {
                 if e[j] >= min_e {
