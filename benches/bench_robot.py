@@ -7,9 +7,9 @@ same constraints (reach model, table), rejections per reason, pose accuracy, sec
 
 Drop ``s`` (s = 0 … N−1) is ``RobotScenario.attempt(density, s)``: the same resting pose and the
 same candidate draws for both rows, only the pose differs. The density of an object is the
-``--density OBJ=PATH`` file, else ``--cache/learned_OBJ.npz``, else it is learned there with
-the lead's quick exploration (10 000 trials in 5 rounds from a 3 cm stand-off initial density,
-about a minute per object on 2 cores). Target: estimated ≥ 50 %, within 10 points of the true
+``--density OBJ=PATH`` file, else ``--cache/learned_robot_OBJ.npz``, else it is learned there with
+``graspdens learn OBJ --robot`` (15 000 trials in 5 rounds on the table from the tabletop
+initial density, about two minutes per object on 2 cores; its summary goes into the JSON). Target: estimated ≥ 50 %, within 10 points of the true
 pose row.
 """
 from __future__ import annotations
@@ -33,20 +33,21 @@ OBJECTS = ("mug", "goblet", "wine_glass", "teapot")
 SYMMETRIC = ("goblet", "wine_glass")
 
 
-def learn_quickly(obj: str, path: Path, workers: int):
-    from graspdens.grasp.density import initial_density
-    from graspdens.learning.explore import explore
-    from graspdens.learning.runners import SimulatorRunner
+def learn_for_robot(obj: str, path: Path, workers: int, trials: int):
+    """``graspdens learn OBJ --robot``: exploration standing on the table, from the tabletop
+    initial density (docs/robot.md), ``trials`` trials in 5 rounds; the run directory beside
+    ``path`` resumes."""
+    from graspdens.learning.session import ROBOT_APPROACH_TILT, ROBOT_TABLE, learn
 
-    sim = gd.grasp.GraspSimulator(obj)
-    q = initial_density(obj, n=2000, standoff=0.03, position_bandwidth=0.005, orientation_bandwidth=0.15, seed=0)
-    res = explore(q, SimulatorRunner(sim, workers=workers), trials=10000, rounds=5, seed=0, progress=False)
+    res = learn(obj, trials=trials, rounds=5, evaluation=1000, seed=0, workers=workers,
+                out=path.with_name(path.stem + "_run"), progress=False,
+                simulator_options={"table": ROBOT_TABLE}, max_approach_tilt=ROBOT_APPROACH_TILT)
     if res.density is None:
-        return None
+        return None, res.summary()
     tmp = path.with_name(path.name + ".tmp.npz")
     res.density.save(tmp)
     os.replace(tmp, path)
-    return res.density
+    return res.density, res.summary()
 
 
 def axis_error(a, b) -> float:
@@ -98,7 +99,9 @@ def main(argv=None) -> int:
     p.add_argument("--objects", nargs="+", default=None, help=f"objects (default: those of --density, else {OBJECTS})")
     p.add_argument("--drops", type=int, default=100)
     p.add_argument("--density", action="append", default=[], metavar="OBJ=PATH")
-    p.add_argument("--cache", type=Path, default=Path("/tmp"), help="where learned_OBJ.npz are found/learned")
+    p.add_argument("--cache", type=Path, default=Path("out/bench/robot"),
+                   help="where learned_robot_OBJ.npz are found/learned")
+    p.add_argument("--trials", type=int, default=15000, help="learning trials for a missing density")
     p.add_argument("--tilt", type=float, default=None,
                    help="release tilt in degrees (default: the drop's default, 20; 180 = random orientation)")
     p.add_argument("--candidates", type=int, default=1000)
@@ -110,6 +113,8 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     if not 1 <= args.drops <= 100_000:
         p.error(f"--drops must be within [1, 100000], got {args.drops}")
+    if not 1000 <= args.trials <= 1_000_000:
+        p.error(f"--trials must be within [1000, 1000000], got {args.trials}")
     paths = {}
     for spec in args.density:
         obj, sep, path = spec.partition("=")
@@ -122,24 +127,29 @@ def main(argv=None) -> int:
     results = []
     for obj in objects:
         t0 = time.perf_counter()
-        path = paths.get(obj, args.cache / f"learned_{obj}.npz")
+        path = paths.get(obj, args.cache / f"learned_robot_{obj}.npz")
+        learning = None
         if path.is_file():
             density = gd.load_density(path)
         else:
-            print(f"{obj}: no density at {path}; learning one", file=sys.stderr, flush=True)
-            density = learn_quickly(obj, path, args.workers)
+            print(f"{obj}: no density at {path}; learning one on the table", file=sys.stderr, flush=True)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            density, learning = learn_for_robot(obj, path, args.workers, args.trials)
         if density is None:
             print(f"{obj}: exploration found no success: no learned density", file=sys.stderr)
             results.append({"object": obj, "error": "no learned density"})
             continue
         r = run_object(obj, density, args)
         r["density"] = str(path)
+        if learning is not None:
+            r["learning"] = {k: learning[k] for k in ("trials", "initial_success_rate", "learned_success_rate", "seconds")}
         r["wall_seconds"] = time.perf_counter() - t0
         results.append(r)
         print(f"{obj}: done in {r['wall_seconds']:.0f} s", file=sys.stderr, flush=True)
 
     head = (f"{'object':<11} {'est. pose':>9} {'true pose':>9} {'gap':>5}  {'pose ok':>7} {'pos ok':>6} "
-            f"{'no grasp':>8}  {'s/att est':>9} {'s/att true':>10}  rejections est (cone/workspace/collision)")
+            f"{'no grasp':>8}  {'s/att est':>9} {'s/att true':>10}  {'learning (known pose)':>21}  "
+            f"rejections est (cone/workspace/collision)")
     print(head)
     for r in results:
         if "error" in r:
@@ -147,9 +157,11 @@ def main(argv=None) -> int:
             continue
         e, t = r["estimated"], r["true"]
         rj = e["rejections"]
+        ln = r.get("learning")
+        learned = (f"{ln['initial_success_rate']:.1%} → {ln['learned_success_rate']:.1%}" if ln else "(cached)")
         print(f"{r['object']:<11} {e['success']:>9.0%} {t['success']:>9.0%} {100 * (t['success'] - e['success']):>5.0f}"
               f"  {e['pose_within_1cm_15deg']:>7.0%} {e['pose_position_within_1cm']:>6.0%} {e['no_feasible']:>8d}"
-              f"  {e['seconds_per_attempt']:>9.2f} {t['seconds_per_attempt']:>10.2f}  "
+              f"  {e['seconds_per_attempt']:>9.2f} {t['seconds_per_attempt']:>10.2f}  {learned:>21}  "
               f"{rj.get('approach cone', 0)}/{rj.get('workspace', 0)}/{rj.get('initial collision', 0)}")
     if args.json:
         args.json.write_text(json.dumps({"drops": args.drops, "tilt_deg": args.tilt, "results": results}, indent=1))

@@ -33,8 +33,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--bandwidth", choices=("success", "likelihood"), default="success",
                    help="how bandwidths are chosen from the trials (default: success)")
     p.add_argument("--robot", action="store_true",
-                   help="learn for the robot scenario: the object stands on a table (its base plane) and "
-                        "grasps approaching from below the horizontal fail unexecuted (docs/robot.md)")
+                   help="learn for the robot scenario: the object stands on a table (its base plane), "
+                        "exploration starts from the tabletop initial density (surface points, approaches "
+                        "within the arm's cone, hands clear of the table) and grasps approaching from below "
+                        "the horizontal fail unexecuted (docs/robot.md)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run_learn_command)
     return p

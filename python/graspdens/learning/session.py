@@ -32,7 +32,10 @@ def learn(obj, *, trials: int = DEFAULT_TRIALS, rounds: int = DEFAULT_ROUNDS,
     """Learn to grasp ``obj`` (a built-in name or a mesh path) by exploration (SPEC §10).
 
     ``initial`` defaults to the object's vision-based initial density
-    (:func:`~.initial.object_initial_density`). With ``out`` the run is written to that directory
+    (:func:`~.initial.object_initial_density`) — or, when ``simulator_options`` sets a table,
+    to its tabletop initial density (:func:`~.initial_tabletop.object_tabletop_density`: the
+    vision-based surface points, approaches within the arm's cone — ``max_approach_tilt``,
+    default 90° — and only hands that start clear of the table and the object). With ``out`` the run is written to that directory
     as it goes and a rerun resumes it (:mod:`.store`); ``out/density.npz`` is the learned
     density (hand → object) and ``out/summary.json`` the per-round trials, successes and
     bandwidths. ``workers`` trial processes (None: one per core) never change the result.
@@ -45,8 +48,18 @@ def learn(obj, *, trials: int = DEFAULT_TRIALS, rounds: int = DEFAULT_ROUNDS,
     from .initial import object_initial_density
     from .runners import SimulatorRunner
 
-    sim = GraspSimulator(obj, **(simulator_options or {}))
-    q0 = object_initial_density(obj, seed=seed) if initial is None else initial
+    options = dict(simulator_options or {})
+    sim = GraspSimulator(obj, **options)
+    if initial is not None:
+        q0 = initial
+    elif options.get("table") is not None:
+        from .initial_tabletop import object_tabletop_density
+        table = options.pop("table")
+        tilt = ROBOT_APPROACH_TILT if max_approach_tilt is None else max_approach_tilt
+        q0 = object_tabletop_density(obj, table=table, max_tilt=tilt, seed=seed,
+                                     simulator_options=options, progress=progress)
+    else:
+        q0 = object_initial_density(obj, seed=seed)
     name = sim.object.name
     runner = SimulatorRunner(sim, workers=workers, executor=executor, max_approach_tilt=max_approach_tilt)
     return explore(q0, runner, trials=trials,
