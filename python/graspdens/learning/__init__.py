@@ -7,7 +7,9 @@
     index, pose, success, epsilon, rnd = learning.load_trials("out/learn/mug")
 
 * Initial densities: :func:`object_initial_density` / :func:`vision_density` (surface-point
-  visual models), :func:`edge_density` (edge models), :func:`demonstration_density`.
+  visual models), :func:`edge_density` (edge models), :func:`demonstration_density`, and for
+  an object on a table :func:`object_tabletop_density` / :func:`tabletop_density` (the
+  surface points under the reaching constraints).
 * Exploration: :func:`explore` (any initial density, any trial runner), :func:`learn` (MuJoCo);
   balance-heuristic importance weights (:mod:`.weights`), bandwidths chosen from the trials
   (:mod:`.bandwidth`), run directories that resume (:mod:`.store`).
@@ -24,6 +26,7 @@ from .generalize import generalized_density
 from .initial import object_initial_density, orient_outward, vision_density
 from .initial_demos import demonstration_density
 from .initial_edges import edge_density, object_edge_density
+from .initial_tabletop import object_tabletop_density, tabletop_density
 from .parts import LearnedObject, Part, candidate_parts
 from .reach import REJECTIONS, ReachModel, feasible_grasps
 from .robot import NO_FEASIBLE_GRASP, GraspChoice, RobotAttempt, RobotScenario, choose_grasp
@@ -42,4 +45,5 @@ __all__ = [
     "select_bandwidths", "select_bandwidths_by_success", "success_integral", "truncate_log_weights",
     "vision_density", "LearnedObject", "Part", "candidate_parts", "bhattacharyya",
     "rank_parts", "generalized_density", "SessionResult", "load_session", "robot_session",
+    "object_tabletop_density", "tabletop_density",
 ]
