@@ -11,13 +11,14 @@ Method and measurements: ``docs/generalization.md``.
 """
 from __future__ import annotations
 
-from typing import Sequence
+from typing import Mapping, Sequence
 
 import numpy as np
 
 from ..density import R3S2Density, SE3Density
 from .generality import Estimate, Generality, PairScore, bhattacharyya, generality, part_object_score, rank_parts
 from .initial import check_count, check_seed, check_visual_model
+from .refine import refine_alignment
 from .parts import LearnedObject, Part, candidate_parts, max_distance, segment_part
 from .transfer import (DEFAULT_C, NoAlignmentError, PartAlignment, align_part, alignment_mixture,
                        part_pose_likelihood, pose_hypotheses, transfer_density)
@@ -26,7 +27,7 @@ __all__ = [
     "DEFAULT_C", "Estimate", "Generality", "LearnedObject", "NoAlignmentError", "PairScore", "Part",
     "PartAlignment", "align_part", "alignment_mixture", "bhattacharyya", "candidate_parts", "generality",
     "generalized_density", "max_distance", "part_object_score", "part_pose_likelihood", "rank_parts",
-    "pose_hypotheses", "segment_part", "transfer_density",
+    "pose_hypotheses", "refine_alignment", "segment_part", "transfer_density",
 ]
 
 
@@ -50,7 +51,8 @@ def _best_parts(parts: Sequence[Part | Generality], k: int) -> list[Part]:
 
 
 def generalized_density(parts: Sequence[Part | Generality], visual_model: R3S2Density, *, k: int = 1,
-                        c: float = DEFAULT_C, n: int = 2000, seed: int = 0, **alignment_options) -> SE3Density:
+                        c: float = DEFAULT_C, n: int = 2000, seed: int = 0,
+                        refine: bool | Mapping[str, object] = False, **alignment_options) -> SE3Density:
     """Initial grasp density of a novel object (Eq. 5.7), a normalised
     :class:`~graspdens.SE3Density` of ``n`` particles, hand → object frame of ``visual_model``:
 
@@ -65,11 +67,23 @@ def generalized_density(parts: Sequence[Part | Generality], visual_model: R3S2De
     (:func:`alignment_mixture`), with the parts' common grasp bandwidths. With ``k = 1`` this is
     Eq. 5.4 (:func:`transfer_density`). A part that no sampled pose aligns (every ``d̂_v = 0``)
     gets no share; :class:`NoAlignmentError` if none aligns. ``visual_model`` is R³×S², object frame, metres.
+
+    ``refine`` (beyond the thesis): each part's alignment is refined
+    (:func:`~graspdens.learning.refine.refine_alignment`: ICP of its heaviest poses, weights
+    ``d̃_v^c`` at fine visual kernels, the part's share kept at ``Z_p``); ``True`` for the
+    defaults, or a mapping of that function's keyword arguments.
     """
     k = check_count(k, "k", lo=1, hi=10_000)
     check_visual_model(visual_model)
     seed = check_seed(seed)
     chosen = _best_parts(parts, k)
+
+    if isinstance(refine, Mapping):
+        refine_options = dict(refine)
+    elif isinstance(refine, (bool, np.bool_)):
+        refine_options = {} if refine else None
+    else:
+        raise TypeError(f"refine must be a bool or a mapping of refine_alignment options, got {type(refine).__name__}")
 
     def part_seed(i: int) -> int:
         return int(np.random.SeedSequence([seed, 100 + i]).generate_state(1, dtype=np.uint64)[0] % 2**63)
@@ -77,7 +91,10 @@ def generalized_density(parts: Sequence[Part | Generality], visual_model: R3S2De
     alignments = []
     for i, p in enumerate(chosen):
         try:
-            alignments.append(align_part(p, visual_model, c=c, seed=part_seed(i), **alignment_options))
+            al = align_part(p, visual_model, c=c, seed=part_seed(i), **alignment_options)
+            if refine_options is not None:
+                al = refine_alignment(al, visual_model, **{"seed": part_seed(i), **refine_options})
+            alignments.append(al)
         except NoAlignmentError:
             if len(chosen) == 1:
                 raise

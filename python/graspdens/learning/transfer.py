@@ -116,6 +116,9 @@ class PartAlignment:
 
     ``poses`` ``(N, 7)`` part → object, ``likelihood`` ``d̂_v`` at them (Eq. 5.2), ``log_proposal``
     ``ln q_k(yᵢ)`` (the density, normalised on R³ × S³, of the round's proposal that drew ``yᵢ``), ``c``.
+    ``refined``: the poses are ICP-refined modes weighted at fine kernels
+    (:func:`graspdens.learning.refine.refine_alignment`; ``likelihood`` is then ``d̃_v`` at those
+    kernels and ``log_proposal`` scales the weights to average the importance sample's ``Z``).
     """
 
     part: Part
@@ -123,6 +126,7 @@ class PartAlignment:
     likelihood: NDArray[np.float64]
     log_proposal: NDArray[np.float64]
     c: float
+    refined: bool = False
 
     @property
     def log_weights(self) -> NDArray[np.float64]:

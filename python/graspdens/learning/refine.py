@@ -1,0 +1,122 @@
+"""Local refinement of a part's alignment on a novel object (an extension of Eq. 5.4; SPEC §7).
+
+Why: :func:`~.transfer.align_part` samples ``d_v^c`` (Eq. 5.2, 5.4) with the visual models'
+own kernels (≈ 3 mm, 0.3 rad). Those kernels let ``d_v^c`` be wide — ≈ 0.3/√5 rad per axis at a
+peak — and on the built-in objects (surfaces of revolution) it holds ridges at 0.9 of the peak:
+the transferred grasps come out 13–42° off the novel surface, while a Barrett grasp succeeds
+only within ≈ 0.01 rad of flush (docs/generalization.md). Measured on the four parts the
+experiment selected: grasps moved by ``h`` succeed 0–1.7 %, the same grasps moved by the *best*
+pose refined by ICP 0.3–33 % (goblet: 1 % → 33 %).
+
+Method (:func:`refine_alignment`), for one :class:`~.transfer.PartAlignment`:
+
+1. the ``top`` distinct poses of largest importance weight (they hold most of ``h``'s mass: the
+   effective sample size is 1–100);
+2. each is refined by point-to-plane ICP (:func:`graspdens.multiview.icp.icp_point_to_plane`) of
+   the part's visual points onto the object's visual model, pairs within ``max_distance`` whose
+   normals agree within 45°: a local maximiser of the surfaces' overlap, as the thesis' pose
+   search would refine a mode;
+3. the refined poses are weighted by ``d̃_v^c``, the cross-correlation of Eq. 5.2 with both visual
+   models at the *fine* kernels ``fine_bandwidths`` (default 1.5 mm, 0.1 rad): the same target,
+   but with kernels as narrow as the surface sampling allows, so a pose that fits the surface to
+   a millimetre outweighs one that fits it to a centimetre.
+
+The result is a discrete (mode) approximation of Eq. 5.4's ``h`` with the fine kernels — not an
+importance sample any more (the refined poses' density is unknown). The weights are scaled so
+that their mean is the part's ``Z_p = ∫ d_v^c`` from the importance sample: a part's share in
+Eq. 5.7 stays its visual resemblance with the object, as the thesis writes it.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from ..conventions import matrix_from_quat, quat_from_matrix
+from ..correlation import cross_correlation
+from ..density import R3S2Density
+from .initial import check_count, check_positive, check_seed, check_visual_model
+from .transfer import PartAlignment
+
+__all__ = ["DEFAULT_FINE_BANDWIDTHS", "refine_alignment"]
+
+#: Kernels (σ_t m, σ_r rad) of the visual models when refined poses are weighted: ≈ half the
+#: default visual models' point spacing (diameter / 40 ≈ 3 mm) and a third of their 0.3 rad.
+DEFAULT_FINE_BANDWIDTHS = (0.0015, 0.1)
+#: Pairs of the ICP whose normals differ more than this are not used (two sides of a thin wall).
+_ICP_MAX_ANGLE = math.radians(45.0)
+
+
+def _matrix(pose: np.ndarray) -> np.ndarray:
+    m = np.eye(4)
+    m[:3, :3] = matrix_from_quat(pose[3:])
+    m[:3, 3] = pose[:3]
+    return m
+
+
+def _pose(m: np.ndarray) -> np.ndarray:
+    out = np.empty(7)
+    out[:3] = m[:3, 3]
+    out[3:] = quat_from_matrix(m[:3, :3])
+    return out
+
+
+def refine_alignment(alignment: PartAlignment, visual_model: R3S2Density, *, top: int = 64,
+                     max_distance: float = 0.01, iterations: int = 30,
+                     fine_bandwidths: tuple[float, float] = DEFAULT_FINE_BANDWIDTHS,
+                     n_correlation: int = 400, seed: int = 0) -> PartAlignment:
+    """``alignment``'s ``top`` heaviest distinct poses refined by ICP onto ``visual_model`` and
+    weighted ``∝ d̃_v^c`` at the fine kernels (module docstring); a :class:`PartAlignment` with
+    ``refined=True`` whose mean weight is ``alignment``'s ``Z``. ``max_distance`` (m): ICP pairs
+    farther apart are not used; ``n_correlation`` draws of ``p_v`` (one set, seeded) estimate
+    ``d̃_v`` at every refined pose. Poses whose ``d̃_v`` reads 0 keep weight 0.
+    """
+    from ..multiview.icp import icp_point_to_plane
+
+    if not isinstance(alignment, PartAlignment):
+        raise TypeError(f"alignment must be a PartAlignment (from align_part), got {type(alignment).__name__}")
+    model = check_visual_model(visual_model)
+    top = check_count(top, "top", hi=100_000)
+    max_distance = check_positive(max_distance, "max_distance (m)", hi=1.0)
+    iterations = check_count(iterations, "iterations", hi=1000)
+    n_corr = check_count(n_correlation, "n_correlation", hi=1_000_000)
+    try:
+        fine_t, fine_r = fine_bandwidths
+    except (TypeError, ValueError):
+        raise TypeError(f"fine_bandwidths must be a pair (σ_t m, σ_r rad), got {fine_bandwidths!r}") from None
+    fine_t = check_positive(fine_t, "fine_bandwidths[0] (σ_t, m)", hi=1.0)
+    fine_r = check_positive(fine_r, "fine_bandwidths[1] (σ_r, rad)", hi=math.pi)
+    seed = check_seed(seed)
+
+    lw = alignment.log_weights
+    finite = np.flatnonzero(np.isfinite(lw))
+    if len(finite) == 0:
+        raise ValueError("alignment has no pose of positive weight to refine")
+    heaviest = finite[np.argsort(-lw[finite], kind="stable")][:top]
+    part = alignment.part
+    src, src_n = part.visual.positions, part.visual.particles[:, 3:]
+    tgt, tgt_n = model.positions, model.particles[:, 3:]
+    tree = cKDTree(tgt)
+    poses = np.array([_pose(icp_point_to_plane(src, src_n, tgt, tgt_n, _matrix(alignment.poses[i]),
+                                               max_distance=max_distance, max_angle=_ICP_MAX_ANGLE,
+                                               iterations=iterations, tree=tree).matrix)
+                      for i in heaviest])
+    d = cross_correlation(part.visual.with_bandwidths(position_bandwidth=fine_t, orientation_bandwidth=fine_r),
+                          model.with_bandwidths(position_bandwidth=fine_t, orientation_bandwidth=fine_r),
+                          poses, n_samples=n_corr, seed=seed, normalized=True)
+    c = alignment.c
+    with np.errstate(divide="ignore"):
+        log_target = np.where(d > 0, c * np.log(np.maximum(d, 1e-300)), -np.inf)
+    if not np.isfinite(log_target).any():
+        # No refined pose overlaps at the fine kernels: keep the heaviest poses, equal weights.
+        log_target = np.zeros(len(poses))
+    # log_weights = c ln d̃ − log_proposal must average Z: log_proposal = c ln d̃ − ln(N Z w̃ᵢ).
+    m = log_target[np.isfinite(log_target)].max()
+    w = np.exp(log_target - m)
+    w_norm = w / w.sum()
+    with np.errstate(divide="ignore"):
+        log_q = np.where(w_norm > 0, log_target - (alignment.log_mass + np.log(len(poses) * np.maximum(w_norm, 1e-300))),
+                         0.0)
+    likelihood = np.where(np.isfinite(log_target), np.exp(log_target / c), 0.0)
+    return PartAlignment(part, poses, likelihood, log_q, c, refined=True)
