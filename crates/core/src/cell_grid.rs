@@ -6,13 +6,13 @@
 //! `(2r/h + 2)²` columns, trims each column's z-range to the ball's chord there, and hands out
 //! ranges — no tree to walk, no unpredictable pruning branch per node.
 //!
-//! Cells are anisotropic. Along x and y they are one radius wide for sparse sets and finer for
-//! dense ones ([`cells_per_radius`]): that side sets how many ranges a query hands out. Along z
+//! Cells are anisotropic. Along x and y they are 4/3 of a radius wide for sparse sets and finer
+//! for dense ones ([`cells_per_radius`]): that side sets how many ranges a query hands out. Along z
 //! they are [`Z_SUBDIVISION`] times thinner: that side only sets how tightly a column's range is
 //! trimmed to the chord, and costs no extra range (a column's z-cells are contiguous), so thin
 //! z-cells are free apart from their start indices. With cubic cells of one radius a query
-//! scanned ≈ 19 points per unit `r³ρ`; with z-cells of r/16, ≈ 12 (10⁴ particles, see
-//! docs/densities.md).
+//! scans ≈ 16 points per unit `r³ρ`; with z-cells of r/16, ≈ 11 (10⁴ particles in a cube,
+//! queries near them; see docs/densities.md).
 //!
 //! The number of cells is capped (a few per point): for point sets spread far wider than the
 //! radius (a scene of kilometres with millimetre kernels) the cells grow and a query scans more
@@ -22,14 +22,17 @@ use crate::rotation::Vec3;
 
 /// Cells per query radius along x and y, chosen from the expected number of particles in a
 /// query's ball, `ν = n·r³/V` (`V` the points' box volume). Finer columns scan fewer points but
-/// hand out more, shorter ranges, each with a fixed cost (≈ 150 instructions against ≈ 10 per
-/// scanned point), so finer columns pay only for dense sets (measured: 10⁴ particles in a 0.2 m
-/// cube at σ_t = 5 mm, c = 5 has `ν ≈ 20`; 10⁵ has 195).
+/// hand out more, shorter ranges, each with a fixed cost (the chord, a few loads, a
+/// mispredicted loop exit: worth ≈ 20 scanned points since the single-precision pre-test made
+/// points cheap), so sparse sets get columns wider than the radius (4/3 r: at 10⁴ particles in
+/// a 0.2 m cube, σ_t = 5 mm, c = 5, `ν ≈ 20`, 8 % faster than r and 2× faster than r/2) and
+/// only dense ones finer columns (10⁵ particles: `ν ≈ 195`; the dense thresholds were measured
+/// before the pre-test).
 fn cells_per_radius(n: usize, radius: f64, lo: &Vec3, hi: &Vec3) -> f64 {
     let volume: f64 = (0..3).map(|k| (hi[k] - lo[k]).max(radius)).product();
     let nu = n as f64 * radius.powi(3) / volume;
     if nu < 20.0 {
-        1.0
+        0.75
     } else if nu < 100.0 {
         2.0
     } else {
@@ -44,25 +47,38 @@ pub const Z_SUBDIVISION: usize = 16;
 const CELLS_PER_POINT: usize = 8;
 const MIN_CELL_CAP: usize = 1 << 12;
 
-/// Points grouped by grid cell; `order[k]` is the original index of the `k`-th stored point.
+/// Marks a padding slot in [`CellGrid::slots`].
+pub const EMPTY: u32 = u32::MAX;
+
+/// Points grouped by grid cell; `slots[k]` is the original index of the point stored in slot
+/// `k`, or [`EMPTY`] for the padding that aligns every column to a multiple of the lane count.
 #[derive(Debug, Clone)]
 pub struct CellGrid {
     lo: Vec3,
+    hi: Vec3,
     /// Cell sides along x, y, z, metres, and their inverses.
     h: Vec3,
     inv_h: Vec3,
     /// Rounding allowance of the cell bounds (a few ulps of the largest coordinate), metres.
     tol: f64,
     dims: [usize; 3],
-    /// `starts[c]..starts[c + 1]` are the stored points of cell `c = (ix·ny + iy)·nz + iz`.
+    /// `starts[c]..starts[c + 1]` are the slots of cell `c = (ix·ny + iy)·nz + iz` (the last
+    /// z-cell of a column also holds the column's padding).
     starts: Vec<u32>,
-    order: Vec<u32>,
+    slots: Vec<u32>,
+    /// Every column starts at a multiple of this many slots.
+    lanes: usize,
 }
 
 impl CellGrid {
-    /// Grid over `points` (at least one, all finite) for queries of radius `radius > 0`.
-    pub fn build(points: &[Vec3], radius: f64) -> CellGrid {
+    /// Grid over `points` (at least one, all finite) for queries of radius `radius > 0`, each
+    /// `(x, y)` column padded to a multiple of `lanes` slots (a power of two) so that a vector
+    /// loop may round any range of a column outwards to whole vectors without leaving the
+    /// column. The padding costs at most `lanes − 1` slots per non-empty column; where that
+    /// would overflow the 32-bit slot numbers, columns are not padded ([`CellGrid::lanes`] is 1).
+    pub fn build(points: &[Vec3], radius: f64, lanes: usize) -> CellGrid {
         assert!(!points.is_empty() && points.len() < u32::MAX as usize && radius > 0.0);
+        assert!(lanes.is_power_of_two());
         let mut lo = [f64::INFINITY; 3];
         let mut hi = [f64::NEG_INFINITY; 3];
         for p in points {
@@ -98,18 +114,37 @@ impl CellGrid {
         };
         // Counting sort by cell; stable, so points of a cell keep their input order.
         let ncells = dims[0] * dims[1] * dims[2];
-        let mut starts = vec![0u32; ncells + 1];
         let cells: Vec<u32> = points.iter().map(|p| cell_of(p) as u32).collect();
+        let mut count = vec![0u32; ncells];
         for &c in &cells {
-            starts[c as usize + 1] += 1;
+            count[c as usize] += 1;
         }
-        for c in 0..ncells {
-            starts[c + 1] += starts[c];
+        let column_slots = |lanes: usize| -> u64 {
+            count
+                .chunks_exact(dims[2])
+                .map(|col| col.iter().map(|&c| c as u64).sum::<u64>())
+                .map(|n| n.div_ceil(lanes as u64) * lanes as u64)
+                .sum()
+        };
+        let lanes = if column_slots(lanes) < EMPTY as u64 {
+            lanes
+        } else {
+            1
+        };
+        let mut starts = vec![0u32; ncells + 1];
+        let mut next = 0usize;
+        for (col, counts) in count.chunks_exact(dims[2]).enumerate() {
+            for (iz, &c) in counts.iter().enumerate() {
+                starts[col * dims[2] + iz] = next as u32;
+                next += c as usize;
+            }
+            next = next.div_ceil(lanes) * lanes;
         }
+        starts[ncells] = next as u32;
         let mut fill = starts.clone();
-        let mut order = vec![0u32; points.len()];
+        let mut slots = vec![EMPTY; next];
         for (i, &c) in cells.iter().enumerate() {
-            order[fill[c as usize] as usize] = i as u32;
+            slots[fill[c as usize] as usize] = i as u32;
             fill[c as usize] += 1;
         }
         let largest = lo.iter().chain(&hi).fold(h[0], |m, x| m.max(x.abs()));
@@ -119,15 +154,27 @@ impl CellGrid {
             h,
             inv_h,
             tol,
+            hi,
             dims,
             starts,
-            order,
+            slots,
+            lanes,
         }
     }
 
-    /// Original indices of the points, in storage order.
-    pub fn order(&self) -> &[u32] {
-        &self.order
+    /// Original index of the point in each slot, or [`EMPTY`] for padding.
+    pub fn slots(&self) -> &[u32] {
+        &self.slots
+    }
+
+    /// Columns start at multiples of this many slots (1: no padding).
+    pub fn lanes(&self) -> usize {
+        self.lanes
+    }
+
+    /// The points' bounding box `(lo, hi)`, metres.
+    pub fn bounds(&self) -> (Vec3, Vec3) {
+        (self.lo, self.hi)
     }
 
     /// Call `visit(start, end)` with storage ranges that together hold every point within
@@ -274,7 +321,7 @@ mod tests {
         grid.for_each_range_near(q, r, |s, e| {
             assert!(s >= last_end || last_end == 0 || s < e, "ranges overlap");
             last_end = e;
-            for &i in &grid.order()[s..e] {
+            for &i in grid.slots()[s..e].iter().filter(|&&i| i != EMPTY) {
                 let p = &pts[i as usize];
                 if (0..3).map(|k| (p[k] - q[k]).powi(2)).sum::<f64>() <= r * r {
                     found.push(i);
@@ -292,22 +339,30 @@ mod tests {
             .map(|_| [rng.uniform(), rng.uniform(), 0.1 * rng.uniform()])
             .collect();
         let r = 0.1;
-        let grid = CellGrid::build(&pts, r);
-        let mut seen = vec![false; pts.len()];
-        for &o in grid.order() {
-            assert!(!seen[o as usize]);
-            seen[o as usize] = true;
+        for lanes in [1, 8] {
+            let grid = CellGrid::build(&pts, r, lanes);
+            assert_eq!(grid.lanes(), lanes);
+            let mut seen = vec![false; pts.len()];
+            for &o in grid.slots().iter().filter(|&&i| i != EMPTY) {
+                assert!(!seen[o as usize]);
+                seen[o as usize] = true;
+            }
+            assert!(seen.iter().all(|&s| s));
+            // Every column (and so every range rounded outwards to whole lanes) is aligned.
+            for col in grid.starts.chunks_exact(grid.dims[2]) {
+                assert_eq!(col[0] as usize % lanes, 0);
+            }
+            // Queries inside, near and far outside the points' box.
+            for _ in 0..100 {
+                let q = [
+                    1.6 * rng.uniform() - 0.3,
+                    1.6 * rng.uniform() - 0.3,
+                    0.6 * rng.uniform() - 0.25,
+                ];
+                assert_eq!(query(&grid, &pts, &q, r), brute(&pts, &q, r));
+            }
+            assert!(query(&grid, &pts, &[10.0, 0.5, 0.05], r).is_empty());
         }
-        // Queries inside, near and far outside the points' box.
-        for _ in 0..100 {
-            let q = [
-                1.6 * rng.uniform() - 0.3,
-                1.6 * rng.uniform() - 0.3,
-                0.6 * rng.uniform() - 0.25,
-            ];
-            assert_eq!(query(&grid, &pts, &q, r), brute(&pts, &q, r));
-        }
-        assert!(query(&grid, &pts, &[10.0, 0.5, 0.05], r).is_empty());
     }
 
     #[test]
@@ -317,7 +372,7 @@ mod tests {
         let mut rng = Rng::stream(6, 0);
         pts.extend((0..500).map(|_| [1e-3 * rng.uniform(), 1e-3 * rng.uniform(), 0.0]));
         let r = 1e-3;
-        let grid = CellGrid::build(&pts, r);
+        let grid = CellGrid::build(&pts, r, 8);
         assert!(grid.starts.len() <= MIN_CELL_CAP.max(CELLS_PER_POINT * pts.len()) + 1);
         for q in [
             [0.0, 0.0, 0.0],
@@ -332,7 +387,7 @@ mod tests {
     #[test]
     fn identical_points_form_one_cell() {
         let pts = vec![[0.5, 0.5, 0.5]; 1000];
-        let grid = CellGrid::build(&pts, 1e-3);
+        let grid = CellGrid::build(&pts, 1e-3, 1);
         let mut count = 0;
         grid.for_each_range_near(&[0.5, 0.5, 0.5], 1e-3, |s, e| count += e - s);
         assert_eq!(count, 1000);

@@ -17,7 +17,7 @@ use crate::manifold::{Direction, Orientation, Quaternion};
 use crate::parallel;
 use crate::rng::Rng;
 use crate::rotation::{Pose, Vec3};
-use crate::truncated_sum;
+use crate::truncated_sum::{self, SlotColumns};
 use rayon::prelude::*;
 use std::sync::OnceLock;
 
@@ -55,15 +55,15 @@ impl EvalMethod {
     }
 }
 
-/// Particles in grid order, structure-of-arrays, for cache-friendly radius queries whose inner
-/// loop the compiler vectorises (see [`crate::truncated_sum`]).
+/// Particles in grid slot order, structure-of-arrays, for cache-friendly radius queries whose
+/// inner loop the compiler vectorises (see [`crate::truncated_sum`]).
 #[derive(Debug, Clone)]
 struct TreeView {
     grid: CellGrid,
-    weights: Vec<f64>,
-    /// Columns x, y, z, then four orientation components (the fourth zero on S²).
-    columns: Vec<Vec<f64>>,
-    /// The six colour columns `r₁ g₁ b₁ r₂ g₂ b₂` in tree order (empty without appearance).
+    /// x, y, z, four orientation components (the fourth zero on S²), weights; padding slots
+    /// have NaN positions and zero weight.
+    slots: SlotColumns,
+    /// The six colour columns `r₁ g₁ b₁ r₂ g₂ b₂` in slot order (empty without appearance).
     colours: Vec<Vec<f64>>,
 }
 
@@ -218,28 +218,36 @@ impl<O: Orientation> Density<O> {
         self.tree.get_or_init(|| {
             // Cells sized for the kernel's support: the view belongs to this kernel (a density
             // with other bandwidths is a new density with its own view).
-            let grid = CellGrid::build(&self.positions, self.kernel.support_radius());
-            let order = grid.order();
-            // x, y, z, then always four orientation columns (zeros in the fourth on S²), so the
-            // query loops are branch-free.
-            let mut columns = vec![Vec::with_capacity(order.len()); 7];
-            for &i in order {
-                let (p, o) = (&self.positions[i as usize], &self.orientations[i as usize]);
-                let mut buf = [0.0; 4];
-                O::write(o, &mut buf);
-                for (k, col) in columns.iter_mut().enumerate() {
-                    col.push(if k < 3 { p[k] } else { buf[k - 3] });
-                }
-            }
+            let grid = CellGrid::build(
+                &self.positions,
+                self.kernel.support_radius(),
+                truncated_sum::LANES,
+            );
+            let slots = SlotColumns::new(
+                &grid,
+                |i| {
+                    let mut o = [0.0; 4];
+                    O::write(&self.orientations[i], &mut o);
+                    (self.positions[i], o, self.weights[i])
+                },
+                &self.kernel,
+            );
             let colours = match &self.appearance {
                 Some(a) => (0..6)
-                    .map(|k| order.iter().map(|&i| a.colour(i as usize)[k]).collect())
+                    .map(|k| {
+                        grid.slots()
+                            .iter()
+                            .map(|&i| match i {
+                                crate::cell_grid::EMPTY => 0.0,
+                                i => a.colour(i as usize)[k],
+                            })
+                            .collect()
+                    })
                     .collect(),
                 None => Vec::new(),
             };
             TreeView {
-                weights: order.iter().map(|&i| self.weights[i as usize]).collect(),
-                columns,
+                slots,
                 colours,
                 grid,
             }
@@ -284,18 +292,20 @@ impl<O: Orientation> Density<O> {
             KernelKind::Gaussian => {
                 let mut ob = [0.0; 4];
                 O::write(o, &mut ob);
-                let c = &view.columns;
-                let cols = truncated_sum::Columns {
-                    xyz: [&c[0], &c[1], &c[2]],
-                    orientation: [&c[3], &c[4], &c[5], &c[6]],
-                    weights: &view.weights,
-                };
-                sum = truncated_sum::gaussian(&view.grid, &cols, k, p, &ob);
+                let cols = view.slots.view();
+                sum = truncated_sum::gaussian(
+                    &view.grid,
+                    &cols,
+                    view.slots.narrow.as_ref(),
+                    k,
+                    p,
+                    &ob,
+                );
             }
             KernelKind::Nuklei => {
                 let mut ob = [0.0; 4];
                 O::write(o, &mut ob);
-                let c = &view.columns;
+                let (c, weights) = (&view.slots.columns, &view.slots.weights);
                 view.grid.for_each_range_near(p, r, |start, end| {
                     for i in start..end {
                         let d2 = (c[0][i] - p[0]).powi(2)
@@ -306,7 +316,7 @@ impl<O: Orientation> Density<O> {
                                 + c[4][i] * ob[1]
                                 + c[5][i] * ob[2]
                                 + c[6][i] * ob[3];
-                            sum += view.weights[i] * k.value(d2, dot);
+                            sum += weights[i] * k.value(d2, dot);
                         }
                     }
                 })
@@ -371,7 +381,7 @@ impl<O: Orientation> Density<O> {
         let r2 = r * r;
         let mut ob = [0.0; 4];
         O::write(o, &mut ob);
-        let c = &view.columns;
+        let (c, weights) = (&view.slots.columns, &view.slots.weights);
         let cc = &view.colours;
         let colour_at = |i: usize| -> ColourPair {
             [cc[0][i], cc[1][i], cc[2][i], cc[3][i], cc[4][i], cc[5][i]]
@@ -390,7 +400,7 @@ impl<O: Orientation> Density<O> {
                         let a = dot.abs().min(1.0);
                         let e = k.gaussian_exponent(d2, a) + app.exponent(&colour_at(i), colour);
                         if e >= min_e {
-                            sum += view.weights[i] * k.truncated_gaussian_from_exponent(e, a);
+                            sum += weights[i] * k.truncated_gaussian_from_exponent(e, a);
                         }
                     }
                 });
@@ -406,7 +416,7 @@ impl<O: Orientation> Density<O> {
                                 + c[4][i] * ob[1]
                                 + c[5][i] * ob[2]
                                 + c[6][i] * ob[3];
-                            sum += view.weights[i]
+                            sum += weights[i]
                                 * k.value(d2, dot)
                                 * app.factor(&colour_at(i), colour);
                         }

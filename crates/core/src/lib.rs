@@ -29,6 +29,7 @@ pub mod ppf;
 pub mod rng;
 pub mod rotation;
 pub mod special;
+mod narrow_filter;
 mod truncated_sum;
 pub mod verify;
 pub mod visibility;

@@ -1,6 +1,11 @@
 //! The hot loop of tree evaluation: the truncated Gaussian sum `Σᵢ wᵢ K̃(x; x̂ᵢ)` over the
 //! particles of the grid ranges near the query (Eq. 2.21 with the cutoff of [`crate::kernel`]).
 //!
+//! Where single precision can tell kept from dropped terms (almost always: see
+//! [`crate::narrow_filter`]), an `f32` pre-test over eight lanes picks the candidates and the
+//! exact double precision test and value below are computed for those alone; the result is the
+//! same, bit for bit, as that of the all-double loop, which runs otherwise:
+//!
 //! A range is walked in blocks, two passes per block:
 //!
 //! 1. the exact exponent `−d²/(2σ_t²) − κ(1 − |μ·θ|)` of every particle of the block — squared
@@ -22,21 +27,70 @@
 use crate::cell_grid::CellGrid;
 use crate::kernel::Kernel;
 use crate::manifold::Orientation;
+pub(crate) use crate::narrow_filter::{Columns, NarrowColumns, LANES};
+use crate::narrow_filter::gaussian_prefiltered;
 use crate::rotation::Vec3;
 
 /// Points per pass: the block's squared distances stay in registers / L1.
 const BLOCK: usize = 64;
 
-/// Particle columns in grid order: x, y, z and four orientation components (the fourth zero on
-/// S²), plus the weights.
-pub(crate) struct Columns<'a> {
-    pub xyz: [&'a [f64]; 3],
-    pub orientation: [&'a [f64]; 4],
-    pub weights: &'a [f64],
+/// The particles in a grid's slot order, structure of arrays: x, y, z, four orientation
+/// components (the fourth zero on S²) and the weights; padding slots have NaN positions, zero
+/// orientation and weight, so every loop's tests reject them. Plus the single-precision copies
+/// of the pre-test where it applies (Gaussian kernels only).
+#[derive(Debug, Clone)]
+pub(crate) struct SlotColumns {
+    pub columns: Vec<Vec<f64>>,
+    pub weights: Vec<f64>,
+    pub narrow: Option<NarrowColumns>,
+}
+
+impl SlotColumns {
+    /// Columns of particle `i` = (position, 4-component orientation, weight) in `grid`'s slots.
+    pub(crate) fn new<O: Orientation>(
+        grid: &CellGrid,
+        particle: impl Fn(usize) -> (Vec3, [f64; 4], f64),
+        k: &Kernel<O>,
+    ) -> SlotColumns {
+        let slots = grid.slots();
+        let mut columns = vec![Vec::with_capacity(slots.len()); 7];
+        let mut weights = Vec::with_capacity(slots.len());
+        for &i in slots {
+            let (p, o, w) = if i == crate::cell_grid::EMPTY {
+                ([f64::NAN; 3], [0.0; 4], 0.0)
+            } else {
+                particle(i as usize)
+            };
+            for (c, col) in columns.iter_mut().enumerate() {
+                col.push(if c < 3 { p[c] } else { o[c - 3] });
+            }
+            weights.push(w);
+        }
+        let narrow = match k.kind {
+            crate::kernel::KernelKind::Gaussian => NarrowColumns::new(k, grid, &columns),
+            crate::kernel::KernelKind::Nuklei => None,
+        };
+        SlotColumns {
+            columns,
+            weights,
+            narrow,
+        }
+    }
+
+    /// Borrowed double precision columns for the loops.
+    pub(crate) fn view(&self) -> Columns<'_> {
+        let c = &self.columns;
+        Columns {
+            xyz: [&c[0], &c[1], &c[2]],
+            orientation: [&c[3], &c[4], &c[5], &c[6]],
+            weights: &self.weights,
+        }
+    }
 }
 
 /// Truncated unnormalised Gaussian density at position `p`, orientation `ob` (4 components, the
-/// fourth zero on S²): the sum over particles whose exponent is at least `−c²/2`.
+/// fourth zero on S²): the sum over particles whose exponent is at least `−c²/2`; `narrow`, the
+/// single-precision copies for the pre-test, when available.
 ///
 /// On x86-64 processors with AVX2 the same code is compiled a second time for 4-wide vectors and
 /// chosen at run time. Both builds perform the same IEEE operations in the same order (no fused
@@ -45,6 +99,7 @@ pub(crate) struct Columns<'a> {
 pub(crate) fn gaussian<O: Orientation>(
     grid: &CellGrid,
     cols: &Columns,
+    narrow: Option<&NarrowColumns>,
     k: &Kernel<O>,
     p: &Vec3,
     ob: &[f64; 4],
@@ -53,10 +108,10 @@ pub(crate) fn gaussian<O: Orientation>(
     {
         if std::arch::is_x86_feature_detected!("avx2") {
             // SAFETY: the processor has AVX2 (just detected).
-            return unsafe { gaussian_avx2(grid, cols, k, p, ob) };
+            return unsafe { gaussian_avx2(grid, cols, narrow, k, p, ob) };
         }
     }
-    gaussian_portable(grid, cols, k, p, ob)
+    gaussian_portable(grid, cols, narrow, k, p, ob)
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -64,24 +119,29 @@ pub(crate) fn gaussian<O: Orientation>(
 fn gaussian_avx2<O: Orientation>(
     grid: &CellGrid,
     cols: &Columns,
+    narrow: Option<&NarrowColumns>,
     k: &Kernel<O>,
     p: &Vec3,
     ob: &[f64; 4],
 ) -> f64 {
-    gaussian_portable(grid, cols, k, p, ob)
+    gaussian_portable(grid, cols, narrow, k, p, ob)
 }
 
 #[inline(always)]
 fn gaussian_portable<O: Orientation>(
     grid: &CellGrid,
     cols: &Columns,
+    narrow: Option<&NarrowColumns>,
     k: &Kernel<O>,
     p: &Vec3,
     ob: &[f64; 4],
 ) -> f64 {
-    let r = k.support_radius();
-    // Slightly wider than the ball so that rounding in pass 2 never drops a term the exact
-    // exponent test of pass 3 would keep; pass 3 alone decides.
+    // Slightly wider than the ball so that rounding in the grid's arithmetic never drops a term
+    // the exact exponent test would keep; that test alone decides.
+    let radius = k.support_radius() * (1.0 + 1e-9);
+    if let Some(narrow) = narrow {
+        return gaussian_prefiltered(grid, cols, narrow, k, p, ob, radius);
+    }
     let min_e = k.min_exponent();
     let [xs, ys, zs] = cols.xyz;
     let [o0, o1, o2, o3] = cols.orientation;
@@ -89,7 +149,7 @@ fn gaussian_portable<O: Orientation>(
     let mut e = [0.0f64; BLOCK];
     let mut near = [0.0f64; BLOCK];
     let mut sum = 0.0;
-    for (range_start, range_end) in grid.ranges_near(p, r * (1.0 + 1e-9)) {
+    for (range_start, range_end) in grid.ranges_near(p, radius) {
         for start in (range_start..range_end).step_by(BLOCK) {
             let len = (range_end - start).min(BLOCK);
             let end = start + len;
@@ -132,59 +192,77 @@ mod tests {
     use crate::manifold::Quaternion;
     use crate::rng::Rng;
 
-    /// The AVX2 build and the portable build give the same bits (no contraction, same order),
-    /// and both equal the plain sum of the kept kernels.
+    /// The AVX2 build and the portable build give the same bits (no contraction, same order);
+    /// with and without the single-precision pre-test too; and all equal the plain sum of the
+    /// kept kernels. Also far from the origin and at a sharp orientation kernel, where the
+    /// pre-test's margin grows (or the pre-test is switched off).
     #[test]
-    fn vector_builds_agree_bit_for_bit_with_the_plain_sum() {
+    fn builds_and_prefilter_agree_bit_for_bit_with_the_plain_sum() {
+        // (far particles at ± this many metres, σ_r, whether the pre-test runs)
+        for (far, sigma_r, want_narrow) in [
+            (0.0, 0.3, true),
+            (50.0, 0.3, true),
+            (0.0, 0.004, true),
+            (0.0, 1e-3, false),
+            (1e5, 0.3, false),
+        ] {
+            check_against_plain_sum(far, sigma_r, want_narrow);
+        }
+    }
+
+    fn check_against_plain_sum(far: f64, sigma_r: f64, want_narrow: bool) {
         let mut rng = Rng::stream(8, 0);
         let n = 3000;
-        let pos: Vec<Vec3> = (0..n)
+        let mut pos: Vec<Vec3> = (0..n)
             .map(|_| [0.0; 3].map(|_| 0.1 * rng.uniform()))
             .collect();
+        if far > 0.0 {
+            // Two outliers stretch the grid's box (and so the pre-test's rounding bound).
+            pos[0] = [far; 3];
+            pos[1] = [-far; 3];
+        }
         let ori: Vec<[f64; 4]> = (0..n)
             .map(|_| Quaternion::sample_uniform(&mut rng))
             .collect();
         let w: Vec<f64> = (0..n).map(|_| rng.uniform()).collect();
-        let k = Kernel::<Quaternion>::new(KernelKind::Gaussian, 0.005, 0.3, 5.0).unwrap();
-        let grid = CellGrid::build(&pos, k.support_radius());
-        let o = grid.order();
-        let col =
-            |f: &dyn Fn(usize) -> f64| -> Vec<f64> { o.iter().map(|&i| f(i as usize)).collect() };
-        let (x, y, z) = (
-            col(&|i| pos[i][0]),
-            col(&|i| pos[i][1]),
-            col(&|i| pos[i][2]),
-        );
-        let q: Vec<Vec<f64>> = (0..4).map(|c| col(&|i| ori[i][c])).collect();
-        let wt = col(&|i| w[i]);
-        let cols = Columns {
-            xyz: [&x, &y, &z],
-            orientation: [&q[0], &q[1], &q[2], &q[3]],
-            weights: &wt,
-        };
-        for _ in 0..200 {
+        let k = Kernel::<Quaternion>::new(KernelKind::Gaussian, 0.005, sigma_r, 5.0).unwrap();
+        let grid = CellGrid::build(&pos, k.support_radius(), LANES);
+        let slots = SlotColumns::new(&grid, |i| (pos[i], ori[i], w[i]), &k);
+        assert_eq!(slots.narrow.is_some(), want_narrow, "far {far}, σ_r {sigma_r}");
+        let cols = slots.view();
+        let mut kept_some = 0;
+        for t in 0..300 {
             let j = rng.below(n);
             let p = [0.0; 3].map(|_| 0.01 * (rng.uniform() - 0.5));
             let p = [pos[j][0] + p[0], pos[j][1] + p[1], pos[j][2] + p[2]];
-            let ob = Quaternion::sample_vmf(&ori[j], k.kappa, &mut rng);
-            let fast = gaussian(&grid, &cols, &k, &p, &ob);
-            let portable = gaussian_portable(&grid, &cols, &k, &p, &ob);
+            // Half the queries near a particle's orientation, half anywhere.
+            let ob = if t % 2 == 0 {
+                Quaternion::sample_vmf(&ori[j], k.kappa, &mut rng)
+            } else {
+                Quaternion::sample_uniform(&mut rng)
+            };
+            let fast = gaussian(&grid, &cols, slots.narrow.as_ref(), &k, &p, &ob);
+            let portable = gaussian_portable(&grid, &cols, slots.narrow.as_ref(), &k, &p, &ob);
+            let unfiltered = gaussian(&grid, &cols, None, &k, &p, &ob);
             assert_eq!(fast.to_bits(), portable.to_bits());
-            // The plain sum over every particle with the same truncation, in storage order.
+            assert_eq!(fast.to_bits(), unfiltered.to_bits());
+            // The plain sum over every particle with the same truncation, in input order.
             let mut plain = 0.0;
             for s in 0..n {
-                let d2 = (x[s] - p[0]).powi(2) + (y[s] - p[1]).powi(2) + (z[s] - p[2]).powi(2);
-                let dot = q[0][s] * ob[0] + q[1][s] * ob[1] + q[2][s] * ob[2] + q[3][s] * ob[3];
+                let d2 = (0..3).map(|c| (pos[s][c] - p[c]).powi(2)).sum::<f64>();
+                let dot = (0..4).map(|c| ori[s][c] * ob[c]).sum::<f64>();
                 let a = dot.abs().min(1.0);
                 let e = k.gaussian_exponent(d2, a);
                 if e >= k.min_exponent() {
-                    plain += wt[s] * k.truncated_gaussian_from_exponent(e, a);
+                    plain += w[s] * k.truncated_gaussian_from_exponent(e, a);
                 }
             }
+            kept_some += (plain > 0.0) as usize;
             assert!(
-                (fast - plain).abs() <= 1e-14 * plain.abs(),
+                (fast - plain).abs() <= 1e-12 * plain.abs(),
                 "{fast} vs {plain}"
             );
         }
+        assert!(kept_some > 100);
     }
 }

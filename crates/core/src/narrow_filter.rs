@@ -1,0 +1,186 @@
+//! A single-precision pre-test for the truncated Gaussian sum: it rejects, eight particles per
+//! vector, those whose exponent is surely below the cutoff, and leaves the exact double
+//! precision test and value to the few it keeps. Values are therefore bit for bit those of the
+//! all-double loop (same kept terms, same order); the pre-test only saves work.
+//!
+//! Why: the double precision pass computed `−d²/(2σ_t²) − κ(1 − |μ·θ|)` for every scanned
+//! particle (≈ 200 per query at 10⁴ particles, of which 2–3 are kept on SE(3)); in `f32` the
+//! same pass runs twice as many lanes per instruction and reads half the bytes.
+//!
+//! **Why the pre-test never drops a kept term.** With `u = 2⁻²⁴` (f32 unit roundoff), `T = c²/2`,
+//! `A = d²/(2σ_t²)`, `B = κ(1 − a)`, a term is kept iff `A + B ≤ T`, and then every coordinate
+//! difference is at most `r = cσ_t`. Positions are stored relative to the grid's centre `o`,
+//! so stored and query coordinates are at most `L` = half the largest box side + 2r in
+//! magnitude (a query farther out gets no range) and each rounded coordinate difference is
+//! within `δ = 4u(L + r)` of the exact one. Then
+//!
+//! * `A₃₂ ≤ A(1 + 6u) + α`, `α = (2√3 rδ + 3δ²)/(2σ_t²) · (1 + 6u)`,
+//! * `|dot₃₂ − dot| ≤ 6.2u` (Cauchy–Schwarz over the four rounded products and sums of unit
+//!   vectors), so `B₃₂ ≤ B(1 + 4u) + β`, `β = 6.2uκ(1 + 4u)`,
+//! * `−e₃₂ ≤ (A₃₂ + B₃₂)(1 + u) ≤ T(1 + 7u) + 1.01(α + β)`.
+//!
+//! The pre-test keeps `e₃₂ ≥ −T − m` with twice that margin, `m = 2(7uT + 1.01(α + β))`.
+//! It is used only where `m ≤` [`MAX_MARGIN`]: far from the origin relative to σ_t (`L/σ_t ≳
+//! 10⁶`) or at very sharp orientation kernels (`κ ≳ 10⁶`, σ_r ≲ 2.5 mrad on SE(3)) single
+//! precision cannot tell kept from dropped terms, and the double loop runs alone.
+
+use crate::cell_grid::CellGrid;
+use crate::kernel::Kernel;
+use crate::manifold::Orientation;
+use crate::rotation::Vec3;
+
+/// Particles per vector step (8 f32 lanes of AVX2; two SSE vectors on baseline x86-64).
+pub(crate) const LANES: usize = 8;
+/// Particles per pass (a multiple of [`LANES`]): the block's exponents stay in L1.
+const BLOCK: usize = 64;
+
+/// Largest margin (in exponent units) at which the pre-test is worth running: it then keeps the
+/// terms within `e⁻¹` of the cutoff, still a handful.
+pub const MAX_MARGIN: f64 = 1.0;
+
+const U32: f64 = 1.0 / (1u64 << 24) as f64;
+
+/// Single-precision copies of the particle columns (grid slot order, padding NaN) and the
+/// pre-test's constants.
+#[derive(Debug, Clone)]
+pub(crate) struct NarrowColumns {
+    origin: Vec3,
+    /// x, y, z relative to `origin`, then the four orientation components.
+    columns: [Vec<f32>; 7],
+    inv_two_sigma2: f32,
+    kappa: f32,
+    threshold: f32,
+}
+
+/// The pre-test's margin `m` (see the module documentation) for a kernel and a grid.
+pub(crate) fn margin<O: Orientation>(k: &Kernel<O>, grid: &CellGrid) -> f64 {
+    let (lo, hi) = grid.bounds();
+    let r = k.support_radius();
+    let half = (0..3).map(|i| 0.5 * (hi[i] - lo[i])).fold(0.0, f64::max);
+    let big_l = half + 2.0 * r;
+    let delta = 4.0 * U32 * (big_l + r);
+    let t = -k.min_exponent();
+    let alpha = (2.0 * 3f64.sqrt() * r * delta + 3.0 * delta * delta)
+        / (2.0 * k.sigma_t * k.sigma_t)
+        * (1.0 + 6.0 * U32);
+    let beta = 6.2 * U32 * k.kappa * (1.0 + 4.0 * U32);
+    2.0 * (7.0 * U32 * t + 1.01 * (alpha + beta))
+}
+
+impl NarrowColumns {
+    /// Copies of `columns` (x, y, z, four orientation components, in the grid's slot order),
+    /// or `None` where single precision cannot pre-test reliably (margin above [`MAX_MARGIN`])
+    /// or the grid's columns are not padded to whole vectors.
+    pub(crate) fn new<O: Orientation>(
+        k: &Kernel<O>,
+        grid: &CellGrid,
+        columns: &[Vec<f64>],
+    ) -> Option<NarrowColumns> {
+        let m = margin(k, grid);
+        if !(m <= MAX_MARGIN) || grid.lanes() % LANES != 0 {
+            return None;
+        }
+        let (lo, hi) = grid.bounds();
+        let origin = [0, 1, 2].map(|i| 0.5 * (lo[i] + hi[i]));
+        let narrow = |c: usize| -> Vec<f32> {
+            let shift = if c < 3 { origin[c] } else { 0.0 };
+            columns[c].iter().map(|&v| (v - shift) as f32).collect()
+        };
+        Some(NarrowColumns {
+            origin,
+            columns: [0, 1, 2, 3, 4, 5, 6].map(narrow),
+            inv_two_sigma2: (0.5 / (k.sigma_t * k.sigma_t)) as f32,
+            kappa: k.kappa as f32,
+            // Rounded to f32 within the doubled margin's slack (7uT ≥ the rounding of T + m).
+            threshold: (k.min_exponent() - m) as f32,
+        })
+    }
+}
+
+/// Double precision particle columns in slot order (padding: NaN positions, zero weights).
+pub(crate) struct Columns<'a> {
+    pub xyz: [&'a [f64]; 3],
+    pub orientation: [&'a [f64]; 4],
+    pub weights: &'a [f64],
+}
+
+/// The exact term of slot `i`: `wᵢ K̃` when its exponent is kept by truncation, else 0 — the
+/// same IEEE operations as the all-double loop, so the two agree bit for bit.
+#[inline(always)]
+pub(crate) fn exact_term<O: Orientation>(
+    cols: &Columns,
+    k: &Kernel<O>,
+    p: &Vec3,
+    ob: &[f64; 4],
+    i: usize,
+) -> Option<f64> {
+    let [xs, ys, zs] = cols.xyz;
+    let [o0, o1, o2, o3] = cols.orientation;
+    let d2 = (xs[i] - p[0]).powi(2) + (ys[i] - p[1]).powi(2) + (zs[i] - p[2]).powi(2);
+    let dot = o0[i] * ob[0] + o1[i] * ob[1] + o2[i] * ob[2] + o3[i] * ob[3];
+    let a = dot.abs().min(1.0);
+    let e = k.gaussian_exponent(d2, a);
+    (e >= k.min_exponent()).then(|| cols.weights[i] * k.truncated_gaussian_from_exponent(e, a))
+}
+
+/// The truncated sum with the single-precision pre-test: every grid range rounded outwards to
+/// whole vectors (inside its padded column: the extra slots are padding or particles beyond
+/// the ball, which the exact test rejects). Per block, pass 1 computes every `e₃₂` and counts
+/// the candidates (vectorised, no branch); pass 2, in the few blocks with candidates, computes
+/// their exact terms.
+#[inline(always)]
+pub(crate) fn gaussian_prefiltered<O: Orientation>(
+    grid: &CellGrid,
+    cols: &Columns,
+    narrow: &NarrowColumns,
+    k: &Kernel<O>,
+    p: &Vec3,
+    ob: &[f64; 4],
+    radius: f64,
+) -> f64 {
+    let o = &narrow.origin;
+    let pn = [0, 1, 2].map(|i| (p[i] - o[i]) as f32);
+    let on = ob.map(|v| v as f32);
+    let [xs, ys, zs, q0, q1, q2, q3] = &narrow.columns;
+    let (inv, kappa, threshold) = (narrow.inv_two_sigma2, narrow.kappa, narrow.threshold);
+    let mut sum = 0.0;
+    let mut e = [0.0f32; BLOCK];
+    let mut picked = [0u8; BLOCK];
+    for (start, end) in grid.ranges_near(p, radius) {
+        let start = start & !(LANES - 1);
+        let end = end.div_ceil(LANES) * LANES;
+        for block in (start..end).step_by(BLOCK) {
+            // A whole number of vectors: the vectorised loop has no scalar remainder to run.
+            let len = (end - block).min(BLOCK);
+            let r = block..block + len;
+            let (x, y, z) = (&xs[r.clone()], &ys[r.clone()], &zs[r.clone()]);
+            let (a0, a1, a2, a3) = (&q0[r.clone()], &q1[r.clone()], &q2[r.clone()], &q3[r]);
+            let e = &mut e[..len];
+            let mut candidates = 0u32;
+            for j in 0..len {
+                let (dx, dy, dz) = (x[j] - pn[0], y[j] - pn[1], z[j] - pn[2]);
+                let d2 = dx * dx + dy * dy + dz * dz;
+                let dot = a0[j] * on[0] + a1[j] * on[1] + a2[j] * on[2] + a3[j] * on[3];
+                let a = dot.abs().min(1.0);
+                e[j] = -d2 * inv - kappa * (1.0 - a);
+                candidates += (e[j] >= threshold) as u32;
+            }
+            if candidates == 0 {
+                continue;
+            }
+            // Branch-free compaction of the candidates' slots: on R³×S² a third of the
+            // particles in the ball may be candidates, too many for a predictable branch.
+            let mut n = 0;
+            for (j, &ej) in e.iter().enumerate() {
+                picked[n] = j as u8;
+                n += (ej >= threshold) as usize;
+            }
+            for &j in &picked[..n] {
+                if let Some(t) = exact_term(cols, k, p, ob, block + j as usize) {
+                    sum += t;
+                }
+            }
+        }
+    }
+    sum
+}
