@@ -2,18 +2,50 @@
 //! and the rigid motions of SE(3) they define.
 //!
 //! A pose `x = (t, q)` maps frame-local points to the parent frame: `p_parent = R(q) p_local + t`.
+//!
+//! The algebra is nalgebra's ([`UnitQuaternion`], [`Isometry3`], [`Vector3`], [`Matrix3`]);
+//! this module converts between them and the project's plain layouts — `[w, x, y, z]` arrays,
+//! `[x, y, z]` arrays, `[x y z qw qx qy qz]` rows — which the particle columns, the Python
+//! bindings and the file formats use. (nalgebra stores a quaternion's coordinates as
+//! `[x, y, z, w]`; only [`to_unit_quaternion`] and [`from_unit_quaternion`] know that.) The
+//! array functions below are thin wrappers kept for the callers written against them; each
+//! compiles to the same few multiplications as the hand-written code it replaced.
+
+pub use nalgebra::{Isometry3, Matrix3, Point3, Translation3, Unit, UnitQuaternion, Vector3};
 
 /// A quaternion `[w, x, y, z]`.
 pub type Quat = [f64; 4];
 /// A vector of R³.
 pub type Vec3 = [f64; 3];
 
+/// `[w, x, y, z]` as nalgebra's unit quaternion, trusting that it has norm 1.
+#[inline(always)]
+pub fn to_unit_quaternion(q: &Quat) -> UnitQuaternion<f64> {
+    UnitQuaternion::new_unchecked(nalgebra::Quaternion::new(q[0], q[1], q[2], q[3]))
+}
+
+/// nalgebra's quaternion as `[w, x, y, z]`.
+#[inline(always)]
+pub fn from_unit_quaternion(q: &UnitQuaternion<f64>) -> Quat {
+    [q.w, q.i, q.j, q.k]
+}
+
+#[inline(always)]
+fn vector(a: &Vec3) -> Vector3<f64> {
+    Vector3::new(a[0], a[1], a[2])
+}
+
+#[inline(always)]
+fn array(v: &Vector3<f64>) -> Vec3 {
+    [v.x, v.y, v.z]
+}
+
 /// Tolerance on `| |q| − 1 |` below which a quaternion is accepted as unit and renormalised.
 pub const UNIT_TOLERANCE: f64 = 1e-6;
 
 #[inline]
 pub fn dot3(a: &Vec3, b: &Vec3) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+    vector(a).dot(&vector(b))
 }
 
 #[inline]
@@ -23,89 +55,70 @@ pub fn dot4(a: &Quat, b: &Quat) -> f64 {
 
 #[inline]
 pub fn cross(a: &Vec3, b: &Vec3) -> Vec3 {
-    [
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
-    ]
+    array(&vector(a).cross(&vector(b)))
 }
 
 #[inline]
 pub fn norm3(a: &Vec3) -> f64 {
-    dot3(a, a).sqrt()
+    vector(a).norm()
 }
 
 #[inline]
 pub fn sub3(a: &Vec3, b: &Vec3) -> Vec3 {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+    array(&(vector(a) - vector(b)))
 }
 
 #[inline]
 pub fn add3(a: &Vec3, b: &Vec3) -> Vec3 {
-    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
+    array(&(vector(a) + vector(b)))
 }
 
 #[inline]
 pub fn scale3(a: &Vec3, s: f64) -> Vec3 {
-    [a[0] * s, a[1] * s, a[2] * s]
+    array(&(vector(a) * s))
 }
 
-/// Hamilton product `a ⊗ b` (rotation `b` first, then `a`).
+/// Hamilton product `a ⊗ b` (rotation `b` first, then `a`). Not renormalised: the product of
+/// two unit quaternions is unit up to rounding.
 #[inline]
 pub fn qmul(a: &Quat, b: &Quat) -> Quat {
-    [
-        a[0] * b[0] - a[1] * b[1] - a[2] * b[2] - a[3] * b[3],
-        a[0] * b[1] + a[1] * b[0] + a[2] * b[3] - a[3] * b[2],
-        a[0] * b[2] - a[1] * b[3] + a[2] * b[0] + a[3] * b[1],
-        a[0] * b[3] + a[1] * b[2] - a[2] * b[1] + a[3] * b[0],
-    ]
+    from_unit_quaternion(&(to_unit_quaternion(a) * to_unit_quaternion(b)))
 }
 
 /// Conjugate, the inverse of a unit quaternion.
 #[inline]
 pub fn qconj(q: &Quat) -> Quat {
-    [q[0], -q[1], -q[2], -q[3]]
+    from_unit_quaternion(&to_unit_quaternion(q).conjugate())
 }
 
-/// `R(q) v` without forming the matrix: `v + 2w (u × v) + 2 u × (u × v)`, `u = (x, y, z)`.
+/// `R(q) v` without forming the matrix (nalgebra: `v + w t + u × t`, `t = 2 u × v`,
+/// `u = (x, y, z)`).
 #[inline]
 pub fn rotate(q: &Quat, v: &Vec3) -> Vec3 {
-    let u = [q[1], q[2], q[3]];
-    let t = scale3(&cross(&u, v), 2.0);
-    add3(&add3(v, &scale3(&t, q[0])), &cross(&u, &t))
+    array(&(to_unit_quaternion(q) * vector(v)))
+}
+
+/// Rotation matrix of a unit quaternion.
+pub fn matrix(q: &Quat) -> Matrix3<f64> {
+    to_unit_quaternion(q).to_rotation_matrix().into_inner()
 }
 
 /// Rotation matrix of a unit quaternion, row-major.
 pub fn to_matrix(q: &Quat) -> [[f64; 3]; 3] {
-    let [w, x, y, z] = *q;
-    [
-        [
-            1.0 - 2.0 * (y * y + z * z),
-            2.0 * (x * y - w * z),
-            2.0 * (x * z + w * y),
-        ],
-        [
-            2.0 * (x * y + w * z),
-            1.0 - 2.0 * (x * x + z * z),
-            2.0 * (y * z - w * x),
-        ],
-        [
-            2.0 * (x * z - w * y),
-            2.0 * (y * z + w * x),
-            1.0 - 2.0 * (x * x + y * y),
-        ],
-    ]
+    let m = matrix(q);
+    [0, 1, 2].map(|r| [m[(r, 0)], m[(r, 1)], m[(r, 2)]])
 }
 
 /// Quaternion of a rotation of `angle` radians about the unit `axis`:
 /// `(cos α/2, v sin α/2)` (thesis, Section 2.1).
 pub fn from_axis_angle(axis: &Vec3, angle: f64) -> Quat {
-    let (s, c) = (0.5 * angle).sin_cos();
-    [c, axis[0] * s, axis[1] * s, axis[2] * s]
+    let axis = Unit::new_unchecked(vector(axis));
+    from_unit_quaternion(&UnitQuaternion::from_axis_angle(&axis, angle))
 }
 
 /// Shortest rotation taking unit vector `a` onto unit vector `b`; for `a = −b` a half-turn about
-/// an axis perpendicular to `a`.
+/// an axis perpendicular to `a`. (Not nalgebra's `rotation_between`, which goes through an
+/// arccosine and answers `None` for opposite vectors.)
 pub fn rotation_between(a: &Vec3, b: &Vec3) -> Quat {
     let c = dot3(a, b);
     if c < -1.0 + 1e-12 {
@@ -170,29 +183,37 @@ impl Pose {
         ]
     }
 
+    /// The same motion as nalgebra's isometry.
+    #[inline]
+    pub fn to_isometry(&self) -> Isometry3<f64> {
+        Isometry3::from_parts(Translation3::from(vector(&self.t)), to_unit_quaternion(&self.q))
+    }
+
+    /// From nalgebra's isometry.
+    #[inline]
+    pub fn from_isometry(x: &Isometry3<f64>) -> Pose {
+        Pose {
+            t: array(&x.translation.vector),
+            q: from_unit_quaternion(&x.rotation),
+        }
+    }
+
     /// `R(q) p + t`.
     #[inline]
     pub fn apply(&self, p: &Vec3) -> Vec3 {
-        add3(&rotate(&self.q, p), &self.t)
+        array(&self.to_isometry().transform_point(&Point3::from(vector(p))).coords)
     }
 
     /// `self ∘ other`: apply `other` first, then `self`.
     #[inline]
     pub fn compose(&self, other: &Pose) -> Pose {
-        Pose {
-            t: self.apply(&other.t),
-            q: qmul(&self.q, &other.q),
-        }
+        Pose::from_isometry(&(self.to_isometry() * other.to_isometry()))
     }
 
     /// The inverse motion: `p ↦ Rᵀ (p − t)`.
     #[inline]
     pub fn inverse(&self) -> Pose {
-        let qi = qconj(&self.q);
-        Pose {
-            t: scale3(&rotate(&qi, &self.t), -1.0),
-            q: qi,
-        }
+        Pose::from_isometry(&self.to_isometry().inverse())
     }
 }
 
@@ -248,6 +269,30 @@ mod tests {
 
     fn close(a: &[f64], b: &[f64], tol: f64) -> bool {
         a.iter().zip(b).all(|(x, y)| (x - y).abs() < tol)
+    }
+
+    /// The wrappers agree with the formulas they replaced (Hamilton product written out,
+    /// `v + 2w (u × v) + 2 u × (u × v)`).
+    #[test]
+    fn wrappers_match_the_written_out_formulas() {
+        let a = normalize4(&[0.3, -0.5, 0.7, 0.2]);
+        let b = normalize4(&[-0.1, 0.4, 0.2, 0.9]);
+        let hamilton = [
+            a[0] * b[0] - a[1] * b[1] - a[2] * b[2] - a[3] * b[3],
+            a[0] * b[1] + a[1] * b[0] + a[2] * b[3] - a[3] * b[2],
+            a[0] * b[2] - a[1] * b[3] + a[2] * b[0] + a[3] * b[1],
+            a[0] * b[3] + a[1] * b[2] - a[2] * b[1] + a[3] * b[0],
+        ];
+        assert!(close(&qmul(&a, &b), &hamilton, 1e-15));
+        let v = [0.1, -2.0, 0.5];
+        let u = [a[1], a[2], a[3]];
+        let uv = cross(&u, &v);
+        let uuv = cross(&u, &uv);
+        let want = [0, 1, 2].map(|k| v[k] + 2.0 * a[0] * uv[k] + 2.0 * uuv[k]);
+        assert!(close(&rotate(&a, &v), &want, 1e-14));
+        let x = Pose { t: [0.1, 0.2, -0.3], q: a };
+        assert!(close(&x.apply(&v), &add3(&rotate(&a, &v), &x.t), 1e-15));
+        assert_eq!(Pose::from_isometry(&x.to_isometry()), x);
     }
 
     #[test]
