@@ -461,3 +461,43 @@ def test_upright_prior_finds_the_dropped_mug(mug):
     assert matrix_from_quat(seen.object_pose[3:])[2, 2] > 1 - 1e-9
     z = transform_points(seen.object_pose, mug.vertices)[:, 2]
     assert abs(z.min()) < 1e-9
+
+
+# ----------------------------------------------------------------------- choice under pose uncertainty
+
+def two_peaks():
+    """A narrow peak (3 coincident particles) and a wide plateau (40 particles in a 4 mm ball),
+    20 cm above the mug, approaching straight down (feasible for the default reach model)."""
+    rng = np.random.default_rng(11)
+    peak = np.tile([0.03, 0.0, 0.25], (3, 1))
+    u = rng.normal(size=(40, 3))
+    plateau = [-0.03, 0.0, 0.25] + 0.004 * u / np.linalg.norm(u, axis=1, keepdims=True) * rng.uniform(0, 1, (40, 1)) ** (1 / 3)
+    pos = np.r_[peak, plateau]
+    return gd.SE3Density(np.c_[pos, np.tile(DOWN, (len(pos), 1))], position_bandwidth=0.0005,
+                         orientation_bandwidth=0.01)
+
+
+def test_the_choice_maximises_the_density_smoothed_by_the_pose_error(mug):
+    density = two_peaks()
+    plain = choose_grasp(density, IDENTITY, obj=mug, reach=ReachModel(), candidates=400, seed=1,
+                         uncertainty=None)
+    robust = choose_grasp(density, IDENTITY, obj=mug, reach=ReachModel(), candidates=400, seed=1,
+                          uncertainty=(0.003, 0.0))
+    assert plain.feasible == robust.feasible == 400
+    # Maximum likelihood lands on the narrow peak, the smoothed choice inside the plateau.
+    assert plain.grasp_world[0] > 0.02 and robust.grasp_world[0] < -0.02
+    # Independently: the smoothed density (kernel √(σ² + σ_u²)) is highest at the robust choice
+    # among the same draws, and log_density is the density's own value there.
+    g = density.sample(400, seed=1)
+    wide = density.with_bandwidths(position_bandwidth=np.hypot(0.0005, 0.003), orientation_bandwidth=0.01)
+    assert np.isclose(wide.evaluate(robust.grasp_world[None])[0], wide.evaluate(g).max(), rtol=1e-9)
+    own = np.log(density.evaluate(robust.grasp_world[None])[0]) + density.log_normalizer
+    assert np.isclose(robust.log_density, own, rtol=1e-9)
+
+
+@pytest.mark.parametrize("bad, err", [((-0.001, 0.0), ValueError), ((0.0, 4.0), ValueError),
+                                      ((float("nan"), 0.0), ValueError), ((0.001,), TypeError),
+                                      ("wide", TypeError)])
+def test_bad_choice_uncertainty(mug, bad, err):
+    with pytest.raises(err, match="uncertainty"):
+        choose_grasp(two_peaks(), IDENTITY, obj=mug, reach=ReachModel(), candidates=5, uncertainty=bad)

@@ -40,6 +40,10 @@ def add_parser(subparsers) -> None:
                    help="sensor position (world frame, m), orients the scan's normals")
     p.add_argument("--candidates", type=int, default=1000, help="grasps drawn (default 1000)")
     p.add_argument("--chains", type=int, default=8, help="pose-search chains (default 8)")
+    p.add_argument("--choice-uncertainty", type=float, nargs=2, metavar=("METRES", "RADIANS"),
+                   default=None,
+                   help="pose-error kernel of the choice: the grasp maximises the density smoothed by "
+                        "it (default 0.003 0.04; 0 0 = the density's own maximum; docs/robot.md)")
     p.add_argument("--prior", choices=("upright", "plane", "none"), default="upright",
                    help="support prior of the pose estimate: the object stands on its base on the "
                         "table (upright, default, as `graspdens scene` drops it), rests on the "
@@ -104,7 +108,10 @@ def _grasp(args) -> int:
         raise ValueError(f"--scene {args.scene}: {len(points)} points, too few to find an object")
     if args.chains < 1 or args.chains > 256:
         raise ValueError(f"--chains must be within [1, 256], got {args.chains}")
-    robot = RobotScenario(args.object, candidates=args.candidates, chains=args.chains, pose_prior=args.prior)
+    from .robot import CHOICE_UNCERTAINTY
+    uncertainty = CHOICE_UNCERTAINTY if args.choice_uncertainty is None else tuple(args.choice_uncertainty)
+    robot = RobotScenario(args.object, candidates=args.candidates, chains=args.chains, pose_prior=args.prior,
+                          choice_uncertainty=uncertainty)
     table = IDENTITY_POSE
     if args.table == "auto":
         n, d, _ = visual.segment_plane(points, 2 * robot.voxel, seed=args.seed)
@@ -126,6 +133,7 @@ def _grasp(args) -> int:
         "candidates": choice.candidates,
         "feasible": choice.feasible,
         "rejections": rejections,
+        "choice_uncertainty": list(robot.choice_uncertainty) if robot.choice_uncertainty else None,
         "table_pose": np.asarray(table).tolist(),
         "pose_score": est.search.score,
         "pose_verification": est.verification,

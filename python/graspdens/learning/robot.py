@@ -18,7 +18,10 @@ One *attempt*, world frame with the table top the plane ``z = 0``:
 5. **reach** — candidates the arm cannot execute are rejected
    (:mod:`graspdens.learning.reach`: approach cone, workspace, no start-pose penetration of the
    table or of the object *as estimated*);
-6. **choice** — the feasible candidate of highest aligned density;
+6. **choice** — the feasible candidate of highest aligned density *under pose uncertainty*:
+   the density convolved with an isotropic pose-error kernel (``choice_uncertainty``, default
+   3 mm / 0.04 rad; ``None`` is the thesis' plain maximum likelihood) — see
+   :func:`choose_grasp`;
 7. **execution** — the trial of SPEC §6 with the table, in the object frame of the *true* pose:
    ``g_obj = inv(P) ∘ g_world`` and table ``T = inv(P)`` (the world frame seen from the object).
    The outcome is recorded in the object frame, ready to be learned from.
@@ -43,13 +46,22 @@ from .drop import DEFAULT_TILT, DropResult, drop_object
 from .reach import ReachModel, feasible_grasps
 
 __all__ = ["RobotScenario", "RobotAttempt", "GraspChoice", "Perception", "NO_FEASIBLE_GRASP", "NEAR_FAILED",
-           "choose_grasp", "near_any"]
+           "CHOICE_UNCERTAINTY", "choose_grasp", "near_any"]
 
 #: ``RobotAttempt.reason`` when every candidate was rejected (no trial is run).
 NO_FEASIBLE_GRASP = "no feasible grasp"
 
 #: Rejection reason of candidates near a grasp that already failed on the same resting object.
 NEAR_FAILED = "near a failed grasp"
+#: Pose-error kernel of the choice (σ_t m, σ_r rad). Why (docs/robot.md): the learned densities'
+#: kernels are ≈ 1 mm / 0.01 rad, their highest peaks sit on the edge of the success set (most
+#: of the chosen grasps' ε within 0.005 of the 0.05 threshold), and a 0.3 mm, any-yaw pose error
+#: turns such a grasp into a failure. Maximising the density smoothed by the estimate's error
+#: prefers the interior of a wide successful region: measured on the goblet's table-learned
+#: density (150 choices, true pose), 84 % → 94 % exact and 74 % → 91 % under a 0.3 mm / random
+#: yaw perturbation; 3–5 mm / 0.04–0.06 rad is a plateau, 8 mm / 0.1 rad starts to lose.
+CHOICE_UNCERTAINTY = (0.003, 0.04)
+
 #: Default exclusion radius around a failed grasp: 1 cm and 0.2 rad (about the learned
 #: densities' kernel widths, so that the next choice is a genuinely different grasp).
 EXCLUSION = (0.01, 0.2)
@@ -138,8 +150,16 @@ def near_any(grasps, others, position: float, orientation: float) -> np.ndarray:
 
 def choose_grasp(density, object_pose, *, obj, reach: ReachModel, candidates: int = 1000,
                  seed: int = 0, table_world=IDENTITY_POSE, simulator_options=None,
-                 exclude=None, exclusion=EXCLUSION) -> GraspChoice:
+                 exclude=None, exclusion=EXCLUSION,
+                 uncertainty=CHOICE_UNCERTAINTY) -> GraspChoice:
     """Steps 4–6 of the module doc: the most likely achievable grasp given ``object_pose``.
+
+    Candidates are drawn from the aligned density; the choice maximises, among the feasible
+    ones, the aligned density *convolved with the pose estimate's error*: a Gaussian error of
+    σ_u per axis (``uncertainty = (σ_u m, σ_ur rad)``) on a KDE of kernel σ is the same KDE
+    with kernel ``√(σ² + σ_u²)`` — exact in position, the small-angle equivalent for the
+    orientation kernel. ``uncertainty=None`` chooses by the density itself (the thesis'
+    maximum likelihood). ``log_density`` of the result is the aligned density's own.
 
     ``density``: grasp density in the object frame (:class:`~graspdens.SE3Density`);
     ``object_pose`` ``(7,)`` believed object → world; ``table_world`` ``(7,)`` the believed
@@ -171,9 +191,32 @@ def choose_grasp(density, object_pose, *, obj, reach: ReachModel, candidates: in
     if not ok.any():
         return GraspChoice(np.full(7, np.nan), float("-inf"), len(g), 0, counts)
     idx = np.flatnonzero(ok)
-    logp = log_density(aligned, g[idx])
-    best = idx[int(np.argmax(logp))]
-    return GraspChoice(g[best], float(logp.max()), len(g), len(idx), counts)
+    score = log_density(_smoothed(aligned, uncertainty), g[idx])
+    best = idx[int(np.argmax(score))]
+    return GraspChoice(g[best], float(log_density(aligned, g[best][None])[0]), len(g), len(idx), counts)
+
+
+def check_uncertainty(uncertainty) -> tuple[float, float] | None:
+    """``None`` or a pair ``(σ_t m, σ_r rad)`` of finite numbers ≥ 0 (σ_r ≤ π)."""
+    if uncertainty is None:
+        return None
+    try:
+        st, sr = (float(v) for v in uncertainty)
+    except (TypeError, ValueError):
+        raise TypeError(f"uncertainty must be None or a pair (metres, radians), got {uncertainty!r}") from None
+    if not (math.isfinite(st) and math.isfinite(sr) and st >= 0 and 0 <= sr <= math.pi):
+        raise ValueError(f"uncertainty must be (σ_t ≥ 0 m, 0 ≤ σ_r ≤ π rad), got ({st}, {sr})")
+    return st, sr
+
+
+def _smoothed(density, uncertainty):
+    """The density whose kernels are widened by the pose-error kernel (:func:`choose_grasp`)."""
+    u = check_uncertainty(uncertainty)
+    if u is None or (u[0] == 0 and u[1] == 0):
+        return density
+    return density.with_bandwidths(
+        position_bandwidth=math.hypot(density.position_bandwidth, u[0]),
+        orientation_bandwidth=min(math.pi, math.hypot(density.orientation_bandwidth, u[1])))
 
 
 class RobotScenario:
@@ -184,6 +227,8 @@ class RobotScenario:
     ``scene_options`` overrides of :data:`SCENE_OPTIONS` (keywords of
     :func:`graspdens.scenes.make_cluttered_scene`); ``drop_options`` keywords of
     :func:`drop_object`; ``simulator_options`` keywords of :class:`GraspSimulator` (not ``table``);
+    ``choice_uncertainty`` the pose-error kernel of the grasp choice (:func:`choose_grasp`,
+    default :data:`CHOICE_UNCERTAINTY`, ``None`` for plain maximum likelihood);
     ``pose_prior`` the support prior of the pose estimate
     (:data:`~graspdens.learning.support.SUPPORT_PRIORS`, or ``"auto"``: ``"upright"`` when the
     drop's release tilt is at most :data:`UPRIGHT_TILT` — such drops settle on the base — else
@@ -192,7 +237,8 @@ class RobotScenario:
 
     def __init__(self, obj, *, reach: ReachModel | None = None, candidates: int = 1000,
                  chains: int = 8, scene_options: dict | None = None, drop_options: dict | None = None,
-                 simulator_options: dict | None = None, pose_prior: str = "auto"):
+                 simulator_options: dict | None = None, pose_prior: str = "auto",
+                 choice_uncertainty=CHOICE_UNCERTAINTY):
         from .. import visual
         from .support import SUPPORT_PRIORS
 
@@ -202,6 +248,7 @@ class RobotScenario:
             raise TypeError(f"reach must be a ReachModel, got {type(self.reach).__name__}")
         self.candidates = candidates
         self.chains = chains
+        self.choice_uncertainty = check_uncertainty(choice_uncertainty)
         self.scene_options = {**SCENE_OPTIONS, **(scene_options or {})}
         self.drop_options = dict(drop_options or {})
         self.simulator_options = dict(simulator_options or {})
@@ -254,7 +301,7 @@ class RobotScenario:
         return choose_grasp(density, object_pose, obj=self.object, reach=self.reach,
                             candidates=self.candidates, seed=seed, table_world=table_world,
                             simulator_options=self.simulator_options, exclude=exclude,
-                            exclusion=exclusion)
+                            exclusion=exclusion, uncertainty=self.choice_uncertainty)
 
     def execute(self, grasp_world, true_pose) -> tuple[TrialResult, np.ndarray]:
         """The trial in the true object frame: ``(result, grasp_object)``."""
