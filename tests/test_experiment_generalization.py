@@ -130,6 +130,31 @@ def test_lost_outputs_are_recomputed_identically(tiny_run, tmp_path):
 def test_another_configuration_is_refused(tiny_run):
     with pytest.raises(RunConfigError, match="parts"):
         run_generalization(tiny_run.out, progress=False, **{**TINY, "parts": 3})
+    # Initial densities of the thesis' transfer and of the refined one are never mixed.
+    with pytest.raises(RunConfigError, match="transfer"):
+        run_generalization(tiny_run.out, progress=False, **{**TINY, "transfer": "thesis"})
+
+
+def test_refined_transfer_puts_the_palms_at_the_standoff(tiny_run):
+    # Stage v settles every transferred grasp: its palm is 1–4 mm from the first surface point
+    # of the novel object's visual model in front of it (up to max_travel, grasps aimed at nothing).
+    from graspdens.conventions import matrix_from_quat
+
+    assert tiny_run.config.transfer == "refined"
+    for name in OBJECTS:
+        g = tiny_run.runs[name].generalization_initial.particles[:300]
+        pts = tiny_run.runs[name].visual.positions
+        z = matrix_from_quat(g[:, 3:])[:, :, 2]
+        gaps = []
+        for x, zi in zip(g, z):
+            d = pts - x[:3]
+            ax = d @ zi
+            lat = np.linalg.norm(d - ax[:, None] * zi, axis=1)
+            m = (lat <= 0.0445) & (ax >= -0.06)
+            if m.any():
+                gaps.append(ax[m].min())
+        gaps = np.array(gaps)
+        assert np.mean((gaps >= 0.001 - 1e-9) & (gaps <= 0.004 + 1e-9)) > 0.9
 
 
 @pytest.mark.parametrize("bad, match", [
@@ -143,6 +168,7 @@ def test_another_configuration_is_refused(tiny_run):
     (dict(execution_bandwidths=(0.001, 4.0)), "execution_bandwidths"),
     (dict(seed=-1), "seed"),
     (dict(snap="yes"), "snap"),
+    (dict(transfer="icp"), "transfer must be one of thesis, refined"),
 ])
 def test_bad_configuration_is_rejected(bad, match):
     with pytest.raises((ValueError, TypeError), match=match):

@@ -213,3 +213,28 @@ def test_refinement_rejects_a_non_alignment_and_a_weightless_one(bumpy):
         refine_alignment(al, bumpy.visual)
     with pytest.raises(TypeError, match="refine"):
         generalized_density([_whole(bumpy)], bumpy.visual, refine="yes")
+
+
+def test_upright_refinement_recovers_a_yaw_and_shift_and_never_tilts(bumpy):
+    from graspdens.conventions import matrix_from_quat
+
+    part = _whole(bumpy)
+    # The object moved by a known yaw and translation: the part's pose in it is that motion.
+    yaw = quat_from_axis_angle([0, 0, 1.0], 0.4)
+    truth = np.r_[0.01, -0.005, 0.003, yaw]
+    moved = compose_poses(np.tile(truth, (len(bumpy.visual), 1)), np.c_[bumpy.visual.positions,
+                                                                         np.tile([1.0, 0, 0, 0], (len(bumpy.visual), 1))])
+    rot = matrix_from_quat(yaw)
+    target = gd.R3S2Density(np.c_[moved[:, :3], bumpy.visual.particles[:, 3:] @ rot.T],
+                            position_bandwidth=0.003, orientation_bandwidth=0.3)
+    # Starting 3 mm and 0.1 rad (tilt included) off the truth.
+    start = compose_poses(np.tile(truth, (8, 1)), _perturbed(8, 0.003, 0.1, seed=7))
+    al = PartAlignment(part, start, np.ones(8), np.zeros(8), 5.0)
+    r = refine_alignment(al, target, upright=True, seed=3)
+    z = matrix_from_quat(r.poses[:, 3:])[:, :, 2]
+    np.testing.assert_allclose(z, np.tile([0, 0, 1.0], (8, 1)), atol=1e-9)  # rotations about +z only
+    best = r.poses[np.argmax(r.weights)]
+    assert np.linalg.norm(best[:3] - truth[:3]) < 5e-4
+    assert rotation_distance(best[3:], truth[3:]) < 0.01
+    with pytest.raises(TypeError, match="upright"):
+        refine_alignment(al, target, upright="yes")

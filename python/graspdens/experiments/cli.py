@@ -9,7 +9,8 @@ import argparse
 import json
 import sys
 
-from .generalization import DEFAULT_EVALUATION, DEFAULT_OBJECTS, DEFAULT_PARTS, DEFAULT_ROUNDS, DEFAULT_TRIALS
+from .generalization import (DEFAULT_EVALUATION, DEFAULT_OBJECTS, DEFAULT_PARTS, DEFAULT_ROUNDS, DEFAULT_TRIALS,
+                             TRANSFERS)
 
 __all__ = ["add_parser"]
 
@@ -38,6 +39,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help=f"at least 3 objects (default: {' '.join(DEFAULT_OBJECTS)})")
     g.add_argument("--snap", action="store_true",
                    help="settle the transferred grasps on the novel object's surface (beyond the thesis)")
+    g.add_argument("--transfer", choices=TRANSFERS, default="refined",
+                   help="stage v: 'thesis' = Eq. 5.4 as written; 'refined' (default, beyond the thesis) = "
+                        "upright ICP refinement of the alignment, fine-kernel weights, grasps settled along "
+                        "their approach")
     g.add_argument("--seed", type=int, default=0)
     g.add_argument("--workers", type=int, default=None, help="trial processes (default: one per core)")
     g.add_argument("--no-progress", action="store_true", help="no progress output")
@@ -52,6 +57,7 @@ def run_generalization_command(args) -> int:
     try:
         res = run_generalization(args.out, trials=args.trials, rounds=args.rounds, evaluation=args.evaluation,
                                  parts=args.parts, objects=tuple(args.objects), seed=args.seed, snap=args.snap,
+                                 transfer=args.transfer,
                                  workers=args.workers, progress=not args.no_progress)
     except (ValueError, TypeError, FileNotFoundError, NotADirectoryError, RunConfigError, RuntimeError) as exc:
         print(f"graspdens experiment generalization: error: {exc}", file=sys.stderr)

@@ -53,10 +53,11 @@ from ..learning.session import learn
 from .._atomic import atomic_write_text
 from ..learning.store import RunConfigError
 from ..learning.transfer import ALIGNMENT_VERSION, DEFAULT_C
+from ..learning.settle import settled_density
 from .snap import snapped_density
 
 __all__ = ["DEFAULT_OBJECTS", "DEFAULT_PARTS", "DEFAULT_TRIALS", "DEFAULT_ROUNDS", "DEFAULT_EVALUATION",
-           "COMPARISON_BANDWIDTHS", "GeneralizationConfig", "GeneralizationResult", "ObjectRun",
+           "COMPARISON_BANDWIDTHS", "TRANSFERS", "GeneralizationConfig", "GeneralizationResult", "ObjectRun",
            "run_generalization"]
 
 DEFAULT_OBJECTS = ("goblet", "mug", "teapot", "wine_glass")
@@ -73,6 +74,8 @@ DEFAULT_EVALUATION = 1000
 #: (docs/generalization.md); 1 cm / 0.3 rad are the project's default grasp kernels.
 COMPARISON_BANDWIDTHS = (0.01, 0.3)
 _FORMAT = "graspdens.experiment.generalization/1"
+#: Stage v's transfer methods: Eq. 5.4 as the thesis writes it, or refined and settled (default).
+TRANSFERS = ("thesis", "refined")
 
 
 @dataclass(frozen=True)
@@ -89,6 +92,12 @@ class GeneralizationConfig:
     :func:`~graspdens.learning.generality.part_object_score` (sample sizes of the estimators).
     ``snap``: settle the transferred grasps on the novel object's surface
     (:func:`~.snap.snapped_density`; an extension, not the thesis' method).
+    ``transfer``: how stage v moves the selected part's grasps onto the novel object —
+    ``"thesis"`` (Eq. 5.4's importance sample as written) or ``"refined"`` (the default, beyond
+    the thesis: each heavy pose refined by upright point-to-plane ICP and weighted ``d̃_v^c`` at
+    fine visual kernels, :func:`~graspdens.learning.refine.refine_alignment` with
+    ``upright=True``; then every grasp settled along its approach to 1–4 mm from the surface,
+    :func:`~graspdens.learning.settle.settled_density`). It does not change the ranking.
     """
 
     objects: tuple[str, ...] = DEFAULT_OBJECTS
@@ -104,6 +113,7 @@ class GeneralizationConfig:
     density_particles: int = 2000
     score_options: Mapping[str, int | float] = field(default_factory=dict)
     snap: bool = False
+    transfer: str = "refined"
 
     def __post_init__(self) -> None:
         objs = (self.objects,) if isinstance(self.objects, str) else tuple(self.objects)
@@ -140,6 +150,8 @@ class GeneralizationConfig:
         if not isinstance(self.snap, (bool, np.bool_)):
             raise TypeError(f"snap must be a bool, got {type(self.snap).__name__}")
         object.__setattr__(self, "snap", bool(self.snap))
+        if self.transfer not in TRANSFERS:
+            raise ValueError(f"transfer must be one of {', '.join(TRANSFERS)}, got {self.transfer!r}")
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -392,11 +404,15 @@ def run_generalization(out: str | os.PathLike[str], config: GeneralizationConfig
         # (v) the generalisation-based initial density, at the execution kernels.
         def make(best=best, novel=novel) -> SE3Density:
             chosen = [run.candidates[i] for i in best]
+            refined = cfg.transfer == "refined"
             h = generalized_density(chosen, visual[novel], k=cfg.k, c=cfg.c, n=cfg.density_particles,
-                                    seed=_derived(cfg.seed, _key(novel), 5))
+                                    seed=_derived(cfg.seed, _key(novel), 5),
+                                    refine={"upright": True} if refined else False)
             et, er = cfg.execution_bandwidths or (runs[chosen[0].source].learned.position_bandwidth,
                                                   runs[chosen[0].source].learned.orientation_bandwidth)
             h = h.with_bandwidths(position_bandwidth=et, orientation_bandwidth=er)
+            if refined:
+                h = settled_density(h, visual[novel], seed=_derived(cfg.seed, _key(novel), 6))
             return snapped_density(h, visual[novel]) if cfg.snap else h
 
         run.generalization_initial = _cached_density(root / novel / "generalization_initial.npz", make)

@@ -56,8 +56,12 @@ def report_text(result) -> str:
              + (f"σ_t = {cfg.execution_bandwidths[0] * 1e3:g} mm, σ_r = {cfg.execution_bandwidths[1]:g} rad"
                 if cfg.execution_bandwidths else "the learned kernels of the selected part's source object"),
              f"- estimator options: {dict(cfg.score_options) or 'defaults'}",
-             "- transferred grasps settled on the novel object's surface (`--snap`, beyond the thesis): "
-             + ("yes" if cfg.snap else "no (the thesis' method)"),
+             "- stage v transfer (`--transfer`): "
+             + ("refined (beyond the thesis: upright ICP refinement of the part's alignment, fine-kernel "
+                "weights, grasps settled along their approach)" if cfg.transfer == "refined"
+                else "the thesis' Eq. 5.4 as written"),
+             "- transferred grasps turned onto the novel object's normals (`--snap`, beyond the thesis): "
+             + ("yes" if cfg.snap else "no"),
              f"- compute: {res['seconds']:.0f} s over all stages ({res['wall_seconds']:.0f} s in the last invocation)",
              "", "## Success rates of the initial densities", ""]
     lines += _count_table("Table 5.1 — vision-based initial densities", res, "vision", THESIS_VISION)

@@ -39,7 +39,7 @@ from ..density import R3S2Density
 from .initial import check_count, check_positive, check_seed, check_visual_model
 from .transfer import PartAlignment
 
-__all__ = ["DEFAULT_FINE_BANDWIDTHS", "refine_alignment"]
+__all__ = ["DEFAULT_FINE_BANDWIDTHS", "refine_alignment", "upright_icp"]
 
 #: Kernels (σ_t m, σ_r rad) of the visual models when refined poses are weighted: ≈ half the
 #: default visual models' point spacing (diameter / 40 ≈ 3 mm) and a third of their 0.3 rad.
@@ -62,8 +62,49 @@ def _pose(m: np.ndarray) -> np.ndarray:
     return out
 
 
+def _yaw_only(m: np.ndarray) -> np.ndarray:
+    """The rotation about +z closest to ``m``'s (its tilt removed), translation kept."""
+    out = m.copy()
+    yaw = math.atan2(m[1, 0] - m[0, 1], m[0, 0] + m[1, 1])
+    c, s = math.cos(yaw), math.sin(yaw)
+    out[:3, :3] = [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]
+    return out
+
+
+def upright_icp(src: np.ndarray, src_n: np.ndarray, tgt: np.ndarray, tgt_n: np.ndarray, initial: np.ndarray, *,
+                tree: cKDTree, max_distance: float, iterations: int = 30, tolerance: float = 1e-6) -> np.ndarray:
+    """Point-to-plane ICP over translations and rotations about +z only (4 DoF), from
+    ``initial`` (4 × 4, its tilt removed first): the pose of a part of an upright object on
+    another upright object. Each step solves ``min Σ ((pᵢ − qᵢ)·nᵢ + ω (ẑ × pᵢ)·nᵢ + nᵢ·t)²``
+    (``ω`` the yaw increment), pairs as in :func:`graspdens.multiview.icp.icp_point_to_plane`.
+    Fewer than 4 pairs leave the pose as it is."""
+    m = _yaw_only(np.asarray(initial, dtype=np.float64))
+    min_cos = math.cos(_ICP_MAX_ANGLE)
+    for _ in range(iterations):
+        p = src @ m[:3, :3].T + m[:3, 3]
+        n = src_n @ m[:3, :3].T
+        dist, idx = tree.query(p, distance_upper_bound=max_distance)
+        ok = np.isfinite(dist)
+        ok[ok] &= np.einsum("ij,ij->i", n[ok], tgt_n[idx[ok]]) >= min_cos
+        if ok.sum() < 4:
+            break
+        p, q, nq = p[ok], tgt[idx[ok]], tgt_n[idx[ok]]
+        # (ẑ × p)·n = p_x n_y − p_y n_x
+        a = np.column_stack([p[:, 0] * nq[:, 1] - p[:, 1] * nq[:, 0], nq])
+        b = -np.einsum("ij,ij->i", p - q, nq)
+        x = np.linalg.solve(a.T @ a + 1e-9 * len(a) * np.eye(4), a.T @ b)
+        c, s = math.cos(x[0]), math.sin(x[0])
+        step = np.eye(4)
+        step[:3, :3] = [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]
+        step[:3, 3] = x[1:]
+        m = step @ m
+        if np.linalg.norm(x[1:]) + abs(x[0]) * np.abs(p).max() < tolerance:
+            break
+    return m
+
+
 def refine_alignment(alignment: PartAlignment, visual_model: R3S2Density, *, top: int = 64,
-                     max_distance: float = 0.01, iterations: int = 30,
+                     max_distance: float = 0.01, iterations: int = 30, upright: bool = False,
                      fine_bandwidths: tuple[float, float] = DEFAULT_FINE_BANDWIDTHS,
                      n_correlation: int = 400, seed: int = 0) -> PartAlignment:
     """``alignment``'s ``top`` heaviest distinct poses refined by ICP onto ``visual_model`` and
@@ -81,6 +122,8 @@ def refine_alignment(alignment: PartAlignment, visual_model: R3S2Density, *, top
     max_distance = check_positive(max_distance, "max_distance (m)", hi=1.0)
     iterations = check_count(iterations, "iterations", hi=1000)
     n_corr = check_count(n_correlation, "n_correlation", hi=1_000_000)
+    if not isinstance(upright, (bool, np.bool_)):
+        raise TypeError(f"upright must be a bool, got {type(upright).__name__}")
     try:
         fine_t, fine_r = fine_bandwidths
     except (TypeError, ValueError):
@@ -98,10 +141,14 @@ def refine_alignment(alignment: PartAlignment, visual_model: R3S2Density, *, top
     src, src_n = part.visual.positions, part.visual.particles[:, 3:]
     tgt, tgt_n = model.positions, model.particles[:, 3:]
     tree = cKDTree(tgt)
-    poses = np.array([_pose(icp_point_to_plane(src, src_n, tgt, tgt_n, _matrix(alignment.poses[i]),
-                                               max_distance=max_distance, max_angle=_ICP_MAX_ANGLE,
-                                               iterations=iterations, tree=tree).matrix)
-                      for i in heaviest])
+    if upright:
+        refined = [upright_icp(src, src_n, tgt, tgt_n, _matrix(alignment.poses[i]), tree=tree,
+                               max_distance=max_distance, iterations=iterations) for i in heaviest]
+    else:
+        refined = [icp_point_to_plane(src, src_n, tgt, tgt_n, _matrix(alignment.poses[i]), max_distance=max_distance,
+                                      max_angle=_ICP_MAX_ANGLE, iterations=iterations, tree=tree).matrix
+                   for i in heaviest]
+    poses = np.array([_pose(m) for m in refined])
     d = cross_correlation(part.visual.with_bandwidths(position_bandwidth=fine_t, orientation_bandwidth=fine_r),
                           model.with_bandwidths(position_bandwidth=fine_t, orientation_bandwidth=fine_r),
                           poses, n_samples=n_corr, seed=seed, normalized=True)
