@@ -50,6 +50,20 @@ def learn_for_robot(obj: str, path: Path, workers: int, trials: int):
     return res.density, res.summary()
 
 
+def cached_learning_summary(path: Path):
+    """The summary of the run directory that learned ``path`` (``learn_for_robot``), if any."""
+    summary = path.with_name(path.stem + "_run") / "summary.json"
+    if not summary.is_file():
+        return None
+    s = json.loads(summary.read_text())
+    learning = [r for r in s["rounds"] if not r["evaluation"]]
+    ev = [r for r in s["rounds"] if r["evaluation"]]
+    return {"trials": sum(r["trials"] for r in learning),
+            "initial_success_rate": learning[0]["success_rate"] if learning else None,
+            "learned_success_rate": ev[0]["success_rate"] if ev else None,
+            "seconds": s.get("seconds")}
+
+
 def axis_error(a, b) -> float:
     """Angle (rad) between the objects' +z axes at poses ``a`` and ``b``."""
     za, zb = matrix_from_quat(a[3:])[:, 2], matrix_from_quat(b[3:])[:, 2]
@@ -131,6 +145,7 @@ def main(argv=None) -> int:
         learning = None
         if path.is_file():
             density = gd.load_density(path)
+            learning = cached_learning_summary(path)
         else:
             print(f"{obj}: no density at {path}; learning one on the table", file=sys.stderr, flush=True)
             path.parent.mkdir(parents=True, exist_ok=True)
