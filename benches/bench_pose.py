@@ -13,6 +13,14 @@ ADD < 0.1 × diameter; strict success if rotation < 5° and translation < 0.05 �
 
     python benches/bench_pose.py --scenes 10 --out benches/results/pose.json
     python benches/bench_pose.py --scenes 40 --reference-scenes 10 --remove-plane   # README table
+    python benches/bench_pose.py --scenes 20 --methods graspdens-fast graspdens-thorough \
+        --before af15978 --cache /tmp/scenes20.pkl                                  # speed, before/after
+
+``--before REV`` also runs REV's ``fast`` preset on the same scenes (REV's extension built once by
+``bench_density.build_before`` into ``/tmp/graspdens-before/<sha>``, run in a child process) as
+the method ``graspdens-fast@REV``, so one table compares an earlier build with this one. Every
+graspdens row also reports the search's CPU time per scene (``cpu s``, all threads: what a loaded
+machine inflates least) and the JSON the wall time of each search stage (``stage_seconds``).
 
 Methods: graspdens' "fast" and "reference" presets (``_graspdens`` below: the one place where
 graspdens' estimator is called) and ``pose_peers.PEERS``. The reference preset takes ≈ 10 s a
@@ -69,17 +77,66 @@ def _graspdens(method):
             from graspdens.pose import estimate_pose
         except ImportError as exc:
             raise MethodUnavailable(f"graspdens does not import: {exc}") from None
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         voxel = visual.default_voxel(diameter)
         model = visual.surface_model(model_points, model_normals, voxel=voxel)
         scene = visual.scene_model(scene_points, voxel=voxel, viewpoint=viewpoint)
         # The sensor position enables the free-space term where the core has it.
         extra = {"viewpoint": viewpoint} if "viewpoint" in getattr(pose_api, "_OVERRIDES", ()) else {}
         est = estimate_pose(model, scene, seed=seed, method=method, **extra)
+        run.last = {"cpu_s": time.process_time() - c0, "stage_seconds": getattr(est, "stage_seconds", {})}
         return matrix_from_pose(est.pose), time.perf_counter() - t0
 
     run.__name__ = f"graspdens_{method}"
+    run.last = {}
     return run
+
+
+def _graspdens_before(rev, cases, model_pts, model_nrm, diameter):
+    """REV's ``fast`` preset as a method: REV's extension (built once, cached) runs every case in
+    one child process (``--child``); the returned callable looks each case's result up."""
+    import subprocess
+    import tempfile
+
+    from bench_density import build_before
+
+    tree = build_before(rev)
+    with tempfile.TemporaryDirectory() as tmp:
+        job, out = Path(tmp) / "job.pkl", Path(tmp) / "out.pkl"
+        with job.open("wb") as f:
+            pickle.dump([{"points": c["points"], "viewpoint": c["viewpoint"], "seed": c["seed"],
+                          "model_pts": c.get("model_pts", model_pts), "model_nrm": c.get("model_nrm", model_nrm),
+                          "diameter": c.get("diameter", diameter)} for c in cases], f)
+        env = {**__import__("os").environ, "PYTHONPATH": str(tree / "python")}
+        subprocess.run([sys.executable, __file__, "--child", str(job), str(out)], env=env, check=True)
+        with out.open("rb") as f:
+            results = pickle.load(f)
+    by_case = {(c["setting"], c["index"]): r for c, r in zip(cases, results)}
+
+    def run(model_points, model_normals, scene_points, viewpoint, *, diameter, seed, case):
+        r = by_case[(case["setting"], case["index"])]
+        run.last = {"cpu_s": r["cpu_s"]}
+        return r["matrix"], r["time_s"]
+
+    run.last = {}
+    return run
+
+
+def _child(job, out):
+    """Child of ``--before``: graspdens' ``fast`` (whichever build is on the path) on each case."""
+    import graspdens
+
+    method = METHODS["graspdens-fast"]
+    with open(job, "rb") as f:
+        jobs = pickle.load(f)
+    results = []
+    for j in jobs:
+        est, dt = method(j["model_pts"], j["model_nrm"], j["points"], j["viewpoint"],
+                         diameter=j["diameter"], seed=j["seed"])
+        results.append({"matrix": est, "time_s": dt, "cpu_s": method.last["cpu_s"]})
+    print(f"[before] {len(results)} scenes with {Path(graspdens.__file__).parent}", flush=True)
+    with open(out, "wb") as f:
+        pickle.dump(results, f)
 
 
 def _graspdens_hierarchical():
@@ -109,8 +166,10 @@ def _graspdens_hierarchical():
 
 
 METHODS = {"graspdens-fast": _graspdens("fast"), "graspdens-reference": _graspdens("reference"), **PEERS}
-#: Methods run only when asked for (``--hierarchical``).
-EXTRA_METHODS = {"graspdens-hierarchical": _graspdens_hierarchical()}
+#: Methods run only when asked for (``--hierarchical``, or by name: the ``thorough`` preset is the
+#: ``fast`` preset of before issue 10's speed-up, about twice the work).
+EXTRA_METHODS = {"graspdens-hierarchical": _graspdens_hierarchical(),
+                 "graspdens-thorough": _graspdens("thorough")}
 VISIBLE = 0.3  # a part is visible when this fraction of its primitives is explained
 
 

@@ -351,6 +351,12 @@ def test_a_model_too_small_for_a_pose_says_so():
     ("temperature", ("a", 1.0), TypeError, "temperature must be a real number"),
     ("verify", 1, TypeError, "verify must be a bool"),
     ("proposals", 3, TypeError, "proposals must be a str"),
+    ("partners", 0, ValueError, r"partners must be an integer in \[1, 10000\], got 0"),
+    ("model_references", 0, ValueError, "model_references must be an integer in"),
+    ("rank_points", 1.5, TypeError, "rank_points must be an int"),
+    ("fine_rank_points", 0, ValueError, "fine_rank_points must be an integer in"),
+    ("verified_hypotheses", -1, ValueError, "verified_hypotheses must be an integer in"),
+    ("canonical_partner_sign", "yes", TypeError, "canonical_partner_sign must be a bool"),
 ])
 def test_pose_settings_are_validated_with_precise_messages(setting, value, exc, match):
     m = _plane_model()
@@ -363,4 +369,40 @@ def test_pose_count_limits_match_the_core():
 
     assert COUNT_LIMITS["chains"] == (1, 1024)
     assert set(COUNT_LIMITS) == {"chains", "steps", "model_points", "screen_points", "refine_steps", "anchors",
-                                 "pool_size", "icp_iterations"}
+                                 "pool_size", "icp_iterations", "model_references", "partners", "rank_points",
+                                 "fine_rank_points", "verified_hypotheses"}
+
+
+def test_an_unknown_preset_is_refused_with_the_known_ones():
+    m = _plane_model()
+    with pytest.raises(ValueError, match="method must be one of 'fast', 'thorough', 'reference', got 'quick'"):
+        estimate_pose(m, m, method="quick")
+
+
+def test_stage_seconds_account_for_the_search(bunny_model, bunny_scenes, bunny):
+    """Each stage's wall time is reported, non-negative, and together they fit within the call."""
+    scene = _scene_model(bunny_scenes[0], visual.default_voxel(visual.cloud_diameter(bunny.vertices)))
+    est = estimate_pose(bunny_model, scene, seed=3, chains=2, steps=100, refine_steps=20)
+    stages = est.stage_seconds
+    assert list(stages) == ["setup", "voting", "ranking", "annealing", "refinement", "polish"]
+    assert all(v >= 0.0 for v in stages.values())
+    assert sum(stages.values()) <= est.seconds
+
+
+def test_fast_matches_thorough_on_the_true_pose(bunny, bunny_model, bunny_scenes):
+    """The ``fast`` preset's table holds one sign per partner normal where ``thorough`` holds both:
+    the true correspondences vote alike, so both find the pose (ADD < 0.1 D) and their estimates
+    agree to within the ICP's precision (a few millimetres, ≪ the success threshold)."""
+    diameter = visual.cloud_diameter(bunny.vertices)
+    voxel = visual.default_voxel(diameter)
+    points = bunny_model.particles[:, :3]
+    sc = bunny_scenes[1]
+    scene = _scene_model(sc, voxel)
+    fast = estimate_pose(bunny_model, scene, seed=5, method="fast")
+    thorough = estimate_pose(bunny_model, scene, seed=5, method="thorough")
+    for est in (fast, thorough):
+        assert add_error(est.pose, sc.pose_gt, points) < 0.1 * diameter
+    assert add_error(fast.pose, thorough.pose, points) < 0.5 * voxel
+    # The thorough preset is the fast one with both partner signs, nothing else.
+    assert estimate_pose(bunny_model, scene, seed=5, method="fast", canonical_partner_sign=False).pose.tolist() \
+        == thorough.pose.tolist()

@@ -38,14 +38,18 @@ __all__ = ["COUNT_LIMITS", "MIN_MODEL_PARTICLES", "PoseEstimate", "Recognition",
 
 _OVERRIDES = {"steps", "model_points", "screen_points", "independent_fraction", "temperature", "anneal_fraction",
               "local_position", "local_orientation", "proposals", "refine_steps", "saturation", "anchors", "pool_size", "viewpoint", "free_space_weight", "icp_iterations",
-              "verify"}
+              "verify", "model_references", "partners", "rank_points", "fine_rank_points", "verified_hypotheses",
+              "canonical_partner_sign"}
 
+#: The presets of :func:`estimate_pose`.
+METHODS = ("fast", "thorough", "reference")
 #: Inclusive ``(min, max)`` of each integer setting of :func:`estimate_pose` (from the core).
 COUNT_LIMITS: dict[str, tuple[int, int]] = dict(_core.POSE_COUNT_LIMITS)
 #: Fewest particles a model (or scene) of a pose search may have.
 MIN_MODEL_PARTICLES: int = _core.MIN_MODEL_PARTICLES
 _REAL_SETTINGS = {"independent_fraction", "anneal_fraction", "saturation", "free_space_weight"}
 _PAIR_SETTINGS = {"temperature", "local_position", "local_orientation"}
+_BOOL_SETTINGS = {"verify", "canonical_partner_sign"}
 
 
 def _checked_settings(kw: dict) -> dict:
@@ -70,9 +74,9 @@ def _checked_settings(kw: dict) -> dict:
             out[name] = tuple(real_scalar(x, name) for x in v)
         elif name == "proposals" and not isinstance(v, str):
             raise TypeError(f"proposals must be a str, got {type(v).__name__}")
-        elif name == "verify":
+        elif name in _BOOL_SETTINGS:
             if not isinstance(v, (bool, np.bool_)):
-                raise TypeError(f"verify must be a bool, got {type(v).__name__}")
+                raise TypeError(f"{name} must be a bool, got {type(v).__name__}")
             out[name] = bool(v)
     return out
 
@@ -94,7 +98,10 @@ class PoseEstimate:
     chain's best pose ``(c, 7)`` and ``chain_scores`` ``(c,)``, best first — with verification
     (``method="fast"``) the candidates are the chains' bests and the best point-pair hypotheses,
     ordered by ``chain_verification``, their segment-coverage scores (:func:`pose_verification`;
-    NaN without verification); ``verification`` is the best one's; ``seconds``: wall time.
+    NaN without verification); ``verification`` is the best one's; ``seconds``: wall time;
+    ``stage_seconds``: wall time of each stage of the search (``setup``, ``voting``, ``ranking``,
+    ``annealing``, ``refinement``, ``polish``; ``docs/vision.md``) — the only fields a seed does
+    not determine.
     """
 
     pose: NDArray[np.float64]
@@ -105,6 +112,7 @@ class PoseEstimate:
     method: str
     settings: dict = field(default_factory=dict)
     chain_verification: NDArray[np.float64] | None = None
+    stage_seconds: dict[str, float] = field(default_factory=dict)
 
     @property
     def verification(self) -> float:
@@ -145,8 +153,8 @@ def estimate_pose(model: R3S2Density, scene: R3S2Density, *, chains: int = 8, se
     unknown = set(overrides) - _OVERRIDES
     if unknown:
         raise TypeError(f"estimate_pose got unknown settings {sorted(unknown)}; known: {sorted(_OVERRIDES)}")
-    if not isinstance(method, str) or method not in ("fast", "reference"):
-        raise ValueError(f"method must be 'fast' or 'reference', got {method!r}")
+    if not isinstance(method, str) or method not in METHODS:
+        raise ValueError(f"method must be one of {', '.join(map(repr, METHODS))}, got {method!r}")
     _check_size(model, "model")
     _check_size(scene, "scene")
     kw = _checked_settings({**overrides, "chains": chains})
@@ -159,13 +167,14 @@ def estimate_pose(model: R3S2Density, scene: R3S2Density, *, chains: int = 8, se
             raise ValueError(f"viewpoint must be a finite (3,) point in the scene frame, got {kw['viewpoint']!r}")
         kw["viewpoint"] = tuple(float(c) for c in vp)
     t0 = time.perf_counter()
-    poses, scores, verification = _core.estimate_pose(model._impl, scene._impl, preset=method, seed=_seed(seed),
-                                                      chains=int(chains), **kw)
+    poses, scores, verification, stages = _core.estimate_pose(model._impl, scene._impl, preset=method,
+                                                              seed=_seed(seed), chains=int(chains), **kw)
     # Record the scoring so scores can be compared with pose_scores(..., saturation=...).
-    settings = {"saturation": 0.5 if method == "fast" else 0.0, "verify": method == "fast", **kw}
+    verified = method != "reference"
+    settings = {"saturation": 0.5 if verified else 0.0, "verify": verified, **kw}
     return PoseEstimate(pose=poses[0], score=float(scores[0]), chains=poses, chain_scores=scores,
                         seconds=time.perf_counter() - t0, method=method, settings=settings,
-                        chain_verification=verification)
+                        chain_verification=verification, stage_seconds=dict(stages))
 
 
 def pose_scores(model: R3S2Density, scene: R3S2Density, poses, *, saturation: float = 0.0) -> NDArray[np.float64]:

@@ -27,7 +27,7 @@ def add_parser(subparsers) -> None:
     p.add_argument("--out", type=Path, help="write the estimate as JSON here")
     p.add_argument("--image", type=Path, help="write a PNG overlay (scene grey, model red) here")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--method", choices=("fast", "reference"), default="fast")
+    p.add_argument("--method", choices=("fast", "thorough", "reference"), default="fast")
     p.add_argument("--chains", type=int, default=8)
     p.add_argument("--units", choices=_UNITS, help="unit of both files (default: metres, with a warning "
                    "for clouds wider than 10 m)")

@@ -12,8 +12,8 @@
 
 use crate::rng::Rng;
 use crate::rotation::{self, Pose, Vec3};
-use std::collections::HashMap;
-use std::f64::consts::PI;
+use rayon::prelude::*;
+use std::f64::consts::{PI, TAU};
 
 const X_AXIS: Vec3 = [1.0, 0.0, 0.0];
 
@@ -28,6 +28,11 @@ pub struct PpfParams {
     pub max_distance: f64,
     /// Bins of the voting angle over [0, 2π).
     pub angle_bins: usize,
+    /// Partner normals taken with the sign that makes `n₁ · n₂ ≥ 0`, on both sides (the model
+    /// table then also keeps the other sign only where `|n₁ · n₂| < sin(angle_step)`, where noise
+    /// may flip the choice): half the table, and half the spurious votes, for the same votes of
+    /// the true correspondences. `false`: both signs of every partner (the table twice as large).
+    pub canonical_partner_sign: bool,
 }
 
 impl PpfParams {
@@ -40,19 +45,64 @@ impl PpfParams {
             min_distance: 0.1 * diameter,
             max_distance: 0.35 * diameter,
             angle_bins: 30,
+            canonical_partner_sign: true,
+        }
+    }
+
+    /// The signs of a partner normal `n₂` the table holds for reference normal `n₁`.
+    #[inline]
+    fn partner_signs(&self, n1: &Vec3, n2: &Vec3) -> &'static [f64] {
+        if !self.canonical_partner_sign {
+            return &[1.0, -1.0];
+        }
+        let c = rotation::dot3(n1, n2) / (rotation::norm3(n1) * rotation::norm3(n2));
+        match (c >= 0.0, c.abs() < self.angle_step.sin()) {
+            (true, false) => &[1.0],
+            (false, false) => &[-1.0],
+            (true, true) => &[1.0, -1.0],
+            (false, true) => &[-1.0, 1.0],
+        }
+    }
+
+    /// A scene partner's normal with the sign the table's canonical entries use.
+    #[inline]
+    fn scene_partner_normal(&self, n1: &Vec3, n2: &Vec3) -> Vec3 {
+        if self.canonical_partner_sign && rotation::dot3(n1, n2) < 0.0 {
+            rotation::scale3(n2, -1.0)
+        } else {
+            *n2
         }
     }
 }
 
-type Key = (u16, u8, u8, u8);
+/// A quantised feature `(distance, ∠(n₁, d), ∠(n₂, d), ∠(n₁, n₂))`, packed into one integer
+/// (16 bits of distance bin, 8 bits per angle bin) so that the table is a sorted array.
+type Key = u64;
 
-/// The model's hash table of point-pair features.
+#[inline]
+fn pack(distance_bin: u16, a1: u8, a2: u8, a3: u8) -> Key {
+    (distance_bin as u64) << 24 | (a1 as u64) << 16 | (a2 as u64) << 8 | a3 as u64
+}
+
+/// One model pair of a feature: its reference variant and the partner's angle `α_m` about x.
+#[derive(Debug, Clone, Copy)]
+struct Entry {
+    variant: u32,
+    alpha: f32,
+}
+
+/// The model's table of point-pair features, flat: the distinct keys sorted, and the entries of
+/// key `keys[k]` at `entries[starts[k]..starts[k + 1]]` (in the order the pairs were met). A
+/// vote walks tens of millions of entries per search, so they lie contiguous in memory, and a
+/// key's lookup is a binary search (no hashing).
 #[derive(Debug, Clone)]
 pub struct PpfModel {
     params: PpfParams,
     /// Reference variants: (position, normal) — every reference point twice, with ±n.
     refs: Vec<(Vec3, Vec3)>,
-    table: HashMap<Key, Vec<(u32, f32)>>,
+    keys: Vec<Key>,
+    starts: Vec<u32>,
+    entries: Vec<Entry>,
 }
 
 #[inline]
@@ -86,7 +136,7 @@ impl PpfParams {
             return None;
         }
         let q = |a: f64| (a / self.angle_step) as u8;
-        Some((
+        Some(pack(
             (len / self.distance_step) as u16,
             q(angle(n1, &d)),
             q(angle(n2, &d)),
@@ -105,33 +155,81 @@ impl PpfModel {
         partners: &[usize],
         params: PpfParams,
     ) -> PpfModel {
-        let mut table: HashMap<Key, Vec<(u32, f32)>> = HashMap::new();
-        let mut variants = Vec::with_capacity(2 * refs.len());
-        for &r in refs {
-            for sign in [1.0, -1.0] {
-                let n1 = rotation::scale3(&normals[r], sign);
-                let v = variants.len() as u32;
-                variants.push((positions[r], n1));
-                let t = canonical(&positions[r], &n1);
-                for &i in partners {
-                    if i == r {
-                        continue;
-                    }
-                    let a = alpha(&t.apply(&positions[i]));
-                    for s2 in [1.0, -1.0] {
-                        let n2 = rotation::scale3(&normals[i], s2);
-                        if let Some(k) = params.key(&positions[r], &n1, &positions[i], &n2) {
-                            table.entry(k).or_default().push((v, a as f32));
+        // References in parallel, concatenated in order: the same table as one pass would make.
+        let per_ref: Vec<Vec<(Key, Entry)>> = refs
+            .par_iter()
+            .enumerate()
+            .map(|(k, &r)| {
+                let mut out = Vec::new();
+                for (s, sign) in [1.0, -1.0].into_iter().enumerate() {
+                    let n1 = rotation::scale3(&normals[r], sign);
+                    let v = (2 * k + s) as u32;
+                    let t = canonical(&positions[r], &n1);
+                    for &i in partners {
+                        if i == r {
+                            continue;
+                        }
+                        let a = alpha(&t.apply(&positions[i]));
+                        for &s2 in params.partner_signs(&n1, &normals[i]) {
+                            let n2 = rotation::scale3(&normals[i], s2);
+                            if let Some(key) = params.key(&positions[r], &n1, &positions[i], &n2) {
+                                out.push((
+                                    key,
+                                    Entry {
+                                        variant: v,
+                                        alpha: a as f32,
+                                    },
+                                ));
+                            }
                         }
                     }
                 }
+                out
+            })
+            .collect();
+        let variants: Vec<(Vec3, Vec3)> = refs
+            .iter()
+            .flat_map(|&r| {
+                [1.0, -1.0].map(|sign| (positions[r], rotation::scale3(&normals[r], sign)))
+            })
+            .collect();
+        let mut pairs: Vec<(Key, Entry)> = per_ref.into_iter().flatten().collect();
+        // Stable: within a key the entries keep the order they were met in.
+        pairs.par_sort_by_key(|&(k, _)| k);
+        let mut keys = Vec::new();
+        let mut starts = Vec::new();
+        for (i, &(k, _)) in pairs.iter().enumerate() {
+            if keys.last() != Some(&k) {
+                keys.push(k);
+                starts.push(i as u32);
             }
         }
+        starts.push(pairs.len() as u32);
         PpfModel {
             params,
             refs: variants,
-            table,
+            keys,
+            starts,
+            entries: pairs.into_iter().map(|(_, e)| e).collect(),
         }
+    }
+
+    /// The model pairs of feature `k` (empty when the model has none).
+    #[inline]
+    fn entries_of(&self, k: Key) -> &[Entry] {
+        match self.keys.binary_search(&k) {
+            Ok(i) => &self.entries[self.starts[i] as usize..self.starts[i + 1] as usize],
+            Err(_) => &[],
+        }
+    }
+
+    /// Number of model pairs in the table.
+    pub fn len(&self) -> usize {
+        self.entries.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.entries.is_empty()
     }
 
     pub fn params(&self) -> &PpfParams {
@@ -139,8 +237,9 @@ impl PpfModel {
     }
 
     /// Vote with scene reference `(p, n)` and its `partners` (positions, normals); returns the
-    /// `top` most voted poses with their vote counts, best first (empty when nothing matched).
-    /// `votes` is scratch space (all zero between calls), `touched` too.
+    /// `top` most voted poses with their vote counts, best first (ties: the lower cell first, for
+    /// determinism; empty when nothing matched). `votes` and `touched` are scratch space (reused
+    /// between calls; `votes` all zero between them).
     pub fn vote(
         &self,
         p: &Vec3,
@@ -155,38 +254,57 @@ impl PpfModel {
             votes.clear();
             votes.resize(self.refs.len() * bins, 0);
         }
-        touched.clear();
+        // The partners' features and angles, grouped by feature: the entries of one feature
+        // visit the same model references, whose rows of vote cells then stay in the cache for
+        // every partner of the group (the counts do not depend on the order of the votes).
         let ts = canonical(p, n);
-        for (pb, nb) in partners {
-            let Some(k) = self.params.key(p, n, pb, nb) else {
-                continue;
-            };
-            let Some(entries) = self.table.get(&k) else {
-                continue;
-            };
-            let a_s = alpha(&ts.apply(pb));
-            for &(v, a_m) in entries {
-                let theta = (a_s - a_m as f64).rem_euclid(2.0 * PI);
-                let cell =
-                    v as usize * bins + ((theta / (2.0 * PI) * bins as f64) as usize).min(bins - 1);
-                if votes[cell] == 0 {
-                    touched.push(cell as u32);
+        let mut features: Vec<(Key, f64)> = partners
+            .iter()
+            .filter_map(|(pb, nb)| {
+                let k = self
+                    .params
+                    .key(p, n, pb, &self.params.scene_partner_normal(n, nb))?;
+                Some((k, alpha(&ts.apply(pb))))
+            })
+            .collect();
+        features.sort_unstable_by_key(|&(k, _)| k);
+        // `touched[..n_touched]` lists the cells voted for. A vote walks ~10⁵ entries: the cell
+        // is written unconditionally and the count advanced when it was new, which spares a
+        // branch the processor cannot predict.
+        let mut n_touched = 0;
+        for group in features.chunk_by(|a, b| a.0 == b.0) {
+            let entries = self.entries_of(group[0].0);
+            let need = n_touched + entries.len() * group.len();
+            if touched.len() < need {
+                touched.resize(need, 0);
+            }
+            for e in entries {
+                let (row, a_m) = (e.variant as usize * bins, e.alpha as f64);
+                for &(_, a_s) in group {
+                    let theta = wrap_angle(a_s - a_m);
+                    let cell = row + ((theta / (2.0 * PI) * bins as f64) as usize).min(bins - 1);
+                    let count = votes[cell];
+                    touched[n_touched] = cell as u32;
+                    n_touched += (count == 0) as usize;
+                    votes[cell] = count.saturating_add(1);
                 }
-                votes[cell] = votes[cell].saturating_add(1);
             }
         }
-        // The `top` cells by count (ties: lower cell first, for determinism), then reset.
-        let mut cells: Vec<(u16, u32)> = touched.iter().map(|&c| (votes[c as usize], c)).collect();
-        for &c in touched.iter() {
+        // The `top` cells by (count descending, cell ascending), resetting the counts on the way.
+        let mut cells: Vec<(u16, u32)> = Vec::with_capacity(top + 1);
+        let ahead = |x: &(u16, u32), y: &(u16, u32)| x.0 > y.0 || (x.0 == y.0 && x.1 < y.1);
+        for &c in &touched[..n_touched] {
+            let item = (votes[c as usize], c);
             votes[c as usize] = 0;
+            if cells.len() < top || cells.last().is_some_and(|last| ahead(&item, last)) {
+                let at = cells
+                    .iter()
+                    .position(|y| ahead(&item, y))
+                    .unwrap_or(cells.len());
+                cells.insert(at, item);
+                cells.truncate(top);
+            }
         }
-        let top = top.min(cells.len());
-        if top == 0 {
-            return Vec::new();
-        }
-        cells.select_nth_unstable_by(top - 1, |x, y| y.0.cmp(&x.0).then(x.1.cmp(&y.1)));
-        cells.truncate(top);
-        cells.sort_by(|x, y| y.0.cmp(&x.0).then(x.1.cmp(&y.1)));
         cells
             .into_iter()
             .map(|(count, cell)| {
@@ -200,6 +318,20 @@ impl PpfModel {
                 (ts.inverse().compose(&rx).compose(&canonical(pm, nm)), count)
             })
             .collect()
+    }
+}
+
+/// `θ` taken to [0, 2π), equal to `θ.rem_euclid(2π)` for the differences of two angles in
+/// [−π, π] met here (without the software `fmod` it calls: one subtraction or addition, as
+/// `rem_euclid` does for |θ| < 2π; the rare other cases go through it).
+#[inline]
+fn wrap_angle(theta: f64) -> f64 {
+    if (0.0..TAU).contains(&theta) {
+        theta
+    } else if (-TAU..0.0).contains(&theta) {
+        theta + TAU
+    } else {
+        theta.rem_euclid(TAU)
     }
 }
 
@@ -218,6 +350,92 @@ pub fn pick_partners(candidates: &[u32], max: usize, rng: &mut Rng, out: &mut Ve
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A table with one canonical partner sign holds about half the pairs of one with both, and
+    /// the true correspondences vote alike: the moved model's own pairs give the motion, with
+    /// the same number of votes whichever sign the scene's normals carry.
+    #[test]
+    fn canonical_partner_signs_halve_the_table_and_keep_the_votes() {
+        let (pos, nor) = ellipsoid(300, 5);
+        let all: Vec<usize> = (0..pos.len()).collect();
+        let both = PpfParams {
+            canonical_partner_sign: false,
+            ..PpfParams::for_diameter(0.16)
+        };
+        let full = PpfModel::build(&pos, &nor, &all[..100], &all, both);
+        let half = PpfModel::build(&pos, &nor, &all[..100], &all, PpfParams::for_diameter(0.16));
+        let ratio = half.len() as f64 / full.len() as f64;
+        assert!((0.5..0.65).contains(&ratio), "{} of {}", half.len(), full.len());
+        let truth = Pose {
+            t: [0.2, -0.1, 0.4],
+            q: rotation::normalize4(&[0.6, -0.3, 0.5, 0.2]),
+        };
+        let mut flip = Rng::stream(6, 0);
+        let scene: Vec<(Vec3, Vec3)> = pos
+            .iter()
+            .zip(&nor)
+            .map(|(p, n)| {
+                let n = rotation::rotate(&truth.q, n);
+                (truth.apply(p), rotation::scale3(&n, flip.sign()))
+            })
+            .collect();
+        let (mut votes, mut touched) = (Vec::new(), Vec::new());
+        let (a, na) = scene[7];
+        for table in [&full, &half] {
+            let (pose, count) = table.vote(&a, &na, &scene, 1, &mut votes, &mut touched)[0];
+            assert!(count > 10);
+            let dt = rotation::norm3(&rotation::sub3(&pose.t, &truth.t));
+            let dr = rotation::rotation_distance(&pose.q, &truth.q);
+            assert!(dt < 0.02 && dr < 0.25, "dt {dt} dr {dr}");
+        }
+        assert!(votes.iter().all(|&v| v == 0), "the vote resets its counts");
+    }
+
+    /// Points and outward normals on an ellipsoid of semi-axes 8, 4 and 3 cm.
+    fn ellipsoid(n: usize, seed: u64) -> (Vec<Vec3>, Vec<Vec3>) {
+        let mut rng = Rng::stream(seed, 0);
+        (0..n)
+            .map(|_| {
+                let v = rotation::normalize3(&[rng.normal(), rng.normal(), rng.normal()]);
+                (
+                    [0.08 * v[0], 0.04 * v[1], 0.03 * v[2]],
+                    rotation::normalize3(&[v[0] / 0.08, v[1] / 0.04, v[2] / 0.03]),
+                )
+            })
+            .unzip()
+    }
+
+    /// The vote's top cells equal a brute-force count of every (reference, angle) cell.
+    #[test]
+    fn the_top_cells_are_the_most_voted_ones() {
+        let (pos, nor) = ellipsoid(200, 9);
+        let all: Vec<usize> = (0..pos.len()).collect();
+        let params = PpfParams::for_diameter(0.16);
+        let model = PpfModel::build(&pos, &nor, &all[..60], &all, params);
+        let scene: Vec<(Vec3, Vec3)> = pos.iter().copied().zip(nor.iter().copied()).collect();
+        let (p, n) = scene[3];
+        // Brute force: every scene partner against every table entry of its feature.
+        let bins = params.angle_bins;
+        let mut count = vec![0u32; model.refs.len() * bins];
+        let ts = canonical(&p, &n);
+        for (pb, nb) in &scene {
+            let Some(k) = params.key(&p, &n, pb, &params.scene_partner_normal(&n, nb)) else {
+                continue;
+            };
+            let a_s = alpha(&ts.apply(pb));
+            for e in model.entries_of(k) {
+                let theta = (a_s - e.alpha as f64).rem_euclid(2.0 * PI);
+                let bin = ((theta / (2.0 * PI) * bins as f64) as usize).min(bins - 1);
+                count[e.variant as usize * bins + bin] += 1;
+            }
+        }
+        let mut order: Vec<usize> = (0..count.len()).filter(|&c| count[c] > 0).collect();
+        order.sort_by(|&x, &y| count[y].cmp(&count[x]).then(x.cmp(&y)));
+        let (mut votes, mut touched) = (Vec::new(), Vec::new());
+        let top = model.vote(&p, &n, &scene, 5, &mut votes, &mut touched);
+        let want: Vec<u16> = order[..5].iter().map(|&c| count[c] as u16).collect();
+        assert_eq!(top.iter().map(|t| t.1).collect::<Vec<_>>(), want);
+    }
 
     #[test]
     fn votes_recover_a_rigid_motion() {

@@ -320,11 +320,13 @@ fn voxel_labels<'py>(
 }
 
 /// Annealed MCMC pose search of `model` in `scene` (both R3S2Density); returns the chains'
-/// (poses (c, 7), scores (c,), verification scores (c,), NaN when not verified) best first.
+/// (poses (c, 7), scores (c,), verification scores (c,), NaN when not verified) best first, and
+/// the wall seconds of each stage [(name, seconds)].
 #[pyfunction]
 #[pyo3(signature = (model, scene, *, preset, seed, chains=None, steps=None, model_points=None, screen_points=None,
                     independent_fraction=None, temperature=None, anneal_fraction=None, local_position=None,
-                    local_orientation=None, proposals=None, refine_steps=None, saturation=None, anchors=None, pool_size=None, viewpoint=None, free_space_weight=None, icp_iterations=None, verify=None))]
+                    local_orientation=None, proposals=None, refine_steps=None, saturation=None, anchors=None, pool_size=None, viewpoint=None, free_space_weight=None, icp_iterations=None, verify=None, model_references=None, partners=None, rank_points=None,
+                    fine_rank_points=None, verified_hypotheses=None, canonical_partner_sign=None))]
 #[allow(clippy::too_many_arguments)]
 fn estimate_pose<'py>(
     py: Python<'py>,
@@ -350,10 +352,17 @@ fn estimate_pose<'py>(
     free_space_weight: Option<f64>,
     icp_iterations: Option<usize>,
     verify: Option<bool>,
+    model_references: Option<usize>,
+    partners: Option<usize>,
+    rank_points: Option<usize>,
+    fine_rank_points: Option<usize>,
+    verified_hypotheses: Option<usize>,
+    canonical_partner_sign: Option<bool>,
 ) -> PyResult<(
     Bound<'py, PyArray2<f64>>,
     Bound<'py, PyArray1<f64>>,
     Bound<'py, PyArray1<f64>>,
+    Vec<(&'static str, f64)>,
 )> {
     use core::pose::{PoseSearch, Proposals};
     let (m, s) = (&model.inner, &scene.inner);
@@ -362,9 +371,10 @@ fn estimate_pose<'py>(
     let mut p = match preset {
         "reference" => PoseSearch::reference(m.len(), diam, bw, seed),
         "fast" => PoseSearch::fast(m.len(), diam, bw, seed),
+        "thorough" => PoseSearch::thorough(m.len(), diam, bw, seed),
         other => {
             return Err(PyValueError::new_err(format!(
-                "method must be \"fast\" or \"reference\", got {other:?}"
+                "method must be \"fast\", \"thorough\" or \"reference\", got {other:?}"
             )))
         }
     };
@@ -419,6 +429,24 @@ fn estimate_pose<'py>(
     if let Some(v) = verify {
         p.verify = v;
     }
+    if let Some(v) = model_references {
+        p.model_references = v;
+    }
+    if let Some(v) = partners {
+        p.partners = v;
+    }
+    if let Some(v) = rank_points {
+        p.rank_points = v;
+    }
+    if let Some(v) = fine_rank_points {
+        p.fine_rank_points = v;
+    }
+    if let Some(v) = verified_hypotheses {
+        p.verified_hypotheses = v;
+    }
+    if let Some(v) = canonical_partner_sign {
+        p.canonical_partner_sign = v;
+    }
     if let Some(v) = proposals {
         p.proposals = match v {
             "single_point" => Proposals::SinglePoint,
@@ -444,6 +472,7 @@ fn estimate_pose<'py>(
         to_2d(py, poses, 7),
         PyArray1::from_vec(py, scores),
         PyArray1::from_vec(py, verification),
+        est.seconds.named().to_vec(),
     ))
 }
 
