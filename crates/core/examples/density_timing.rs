@@ -4,7 +4,8 @@
 //! for one thread (other programs on a shared machine inflate it little), wall time for two.
 //!
 //! ```text
-//! cargo run --release -p graspdens-core --example density_timing -- [--rounds 5] [--json]
+//! cargo run --release -p graspdens-core --example density_timing -- [--rounds 5] [--json] \
+//!     [--part sample]
 //! ```
 
 use graspdens_core::rng::Rng;
@@ -51,7 +52,7 @@ fn best(rounds: usize, mut f: impl FnMut()) -> (f64, f64) {
     (wall, cpu)
 }
 
-fn measure<O: Orientation>(name: &str, rounds: usize, out: &mut Vec<(String, f64)>) {
+fn measure<O: Orientation>(name: &str, rounds: usize, part: &str, out: &mut Vec<(String, f64)>) {
     let n = 10_000;
     let k = Kernel::<O>::new(KernelKind::Gaussian, 0.005, 0.3, kernel::DEFAULT_CUTOFF).unwrap();
     let d = Density::<O>::from_rows(&rows::<O>(n, 0), None, k).unwrap();
@@ -59,6 +60,13 @@ fn measure<O: Orientation>(name: &str, rounds: usize, out: &mut Vec<(String, f64
     let q = d.sample(m, 1).unwrap();
     d.evaluate(&q[..3 + O::DIM], EvalMethod::Tree, true).unwrap(); // build the grid
     parallel::set_num_threads(1).unwrap();
+    if part == "sample" {
+        let (_, cpu) = best(rounds, || {
+            std::hint::black_box(d.sample(200_000, 2).unwrap());
+        });
+        out.push((format!("{name}_sample_1t_cpu_us"), 1e6 * cpu / 200_000.0));
+        return;
+    }
     let (_, cpu) = best(rounds, || {
         std::hint::black_box(d.evaluate(&q, EvalMethod::Tree, true).unwrap());
     });
@@ -87,6 +95,14 @@ fn measure<O: Orientation>(name: &str, rounds: usize, out: &mut Vec<(String, f64
         std::hint::black_box(d.resample(big, 3).unwrap());
     });
     out.push((format!("{name}_resample_1t_cpu_ns"), 1e9 * cpu / big as f64));
+    // Memory speed, the baseline of systematic resampling: fresh vectors filled with the same
+    // bytes a resampled particle takes (position, orientation, weight, cumulative weight).
+    let bytes = 3 + O::DIM + 2;
+    let (_, cpu) = best(rounds, || {
+        let v: Vec<f64> = (0..big * bytes).map(|i| i as f64).collect();
+        std::hint::black_box(v);
+    });
+    out.push((format!("{name}_memory_fill_cpu_ns"), 1e9 * cpu / big as f64));
     // Accuracy where the density is ≥ 1 % of the largest value seen.
     let exact = d.evaluate(&q[..2000 * (3 + O::DIM)], EvalMethod::Linear, false).unwrap();
     let tree = d.evaluate(&q[..2000 * (3 + O::DIM)], EvalMethod::Tree, false).unwrap();
@@ -108,9 +124,15 @@ fn main() {
         .and_then(|i| args.get(i + 1))
         .map(|s| s.parse().expect("--rounds takes a count"))
         .unwrap_or(5);
+    let part = args
+        .iter()
+        .position(|a| a == "--part")
+        .and_then(|i| args.get(i + 1))
+        .map(String::as_str)
+        .unwrap_or("all");
     let mut out = Vec::new();
-    measure::<Quaternion>("se3", rounds, &mut out);
-    measure::<Direction>("r3s2", rounds, &mut out);
+    measure::<Quaternion>("se3", rounds, part, &mut out);
+    measure::<Direction>("r3s2", rounds, part, &mut out);
     if args.iter().any(|a| a == "--json") {
         let body: Vec<String> = out.iter().map(|(k, v)| format!("\"{k}\": {v:e}")).collect();
         println!("{{{}}}", body.join(", "));

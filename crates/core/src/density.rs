@@ -546,7 +546,9 @@ impl<O: Orientation> Density<O> {
     #[inline]
     pub fn draw_indexed(&self, rng: &mut Rng) -> (usize, Vec3, O::Value) {
         let alias = self.alias.get_or_init(|| AliasTable::new(&self.weights));
-        let i = alias.pick(rng.uniform());
+        // One 64-bit draw: its 53 high bits pick the particle, its lowest bit the antipodal sign.
+        let bits = rng.next_u64();
+        let i = alias.pick((bits >> 11) as f64 * (1.0 / (1u64 << 53) as f64));
         let c = &self.positions[i];
         let k = &self.kernel;
         let p = match k.kind {
@@ -566,16 +568,16 @@ impl<O: Orientation> Density<O> {
         let mu = &self.orientations[i];
         let o = match k.kind {
             // The antipodal pair of Eq. 2.10/2.17: a vMF around ±μ, sign at random.
-            KernelKind::Gaussian => O::sample_vmf(mu, k.kappa, rng),
+            KernelKind::Gaussian => O::sample_vmf_with(mu, k.wood(), rng),
             // e^{−κ(1−|μ·θ|)}: the vMF restricted to the hemisphere of μ (rejection), mirrored.
             KernelKind::Nuklei => loop {
-                let o = O::sample_vmf(mu, k.kappa, rng);
+                let o = O::sample_vmf_with(mu, k.wood(), rng);
                 if O::dot(&o, mu) >= 0.0 {
                     break o;
                 }
             },
         };
-        let o = if rng.sign() < 0.0 { O::negate(&o) } else { o };
+        let o = if bits & 1 == 1 { O::negate(&o) } else { o };
         (i, p, o)
     }
 
@@ -641,7 +643,8 @@ impl<O: Orientation> Density<O> {
         let total = self.cumulative[self.len() - 1];
         let mut positions = Vec::with_capacity(n);
         let mut orientations = Vec::with_capacity(n);
-        let mut picked = Vec::with_capacity(n);
+        // Picked indices only when colours must follow them.
+        let mut picked = Vec::with_capacity(if self.appearance.is_some() { n } else { 0 });
         let mut i = 0;
         for k in 0..n {
             let target = (u + k as f64) / n as f64 * total;
@@ -650,7 +653,9 @@ impl<O: Orientation> Density<O> {
             }
             positions.push(self.positions[i]);
             orientations.push(self.orientations[i]);
-            picked.push(i);
+            if self.appearance.is_some() {
+                picked.push(i);
+            }
         }
         let mut d = Self::from_parts(
             positions,

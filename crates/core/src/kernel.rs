@@ -38,7 +38,7 @@
 //! The cost of a query grows with the ball of radius `cσ_t` it scans (≈ c³). The Nuklei kernel
 //! has compact positional support `2σ_t` and is evaluated exactly.
 
-use crate::manifold::Orientation;
+use crate::manifold::{Orientation, Wood};
 use crate::special::nuklei_fast_exp_neg;
 use std::f64::consts::PI;
 use std::marker::PhantomData;
@@ -89,6 +89,8 @@ pub struct Kernel<O: Orientation> {
     inv_two_sigma: f64,
     min_exponent: f64,
     ln_normalizer: f64,
+    /// Constants of the orientation sampler for κ.
+    wood: Wood,
     _o: PhantomData<O>,
 }
 
@@ -124,8 +126,15 @@ impl<O: Orientation> Kernel<O> {
             inv_two_sigma: 0.5 / sigma_t,
             min_exponent: -0.5 * cutoff * cutoff,
             ln_normalizer,
+            wood: Wood::new(O::DIM, kappa),
             _o: PhantomData,
         })
+    }
+
+    /// Wood's sampler constants for this kernel's κ.
+    #[inline]
+    pub fn wood(&self) -> &Wood {
+        &self.wood
     }
 
     /// Log of the factor turning unnormalised values into normalised ones.

@@ -33,7 +33,12 @@ pub trait Orientation: Copy + Send + Sync + 'static {
     /// `ln ∫ e^{−κ(1−|μ·θ|)} dθ` over S^{D−1}: normaliser of Nuklei's orientation factor.
     fn ln_nuklei_orientation_integral(kappa: f64) -> f64;
     /// A draw from the vMF of mean `mu` and concentration `kappa` (Wood 1994).
-    fn sample_vmf(mu: &Self::Value, kappa: f64, rng: &mut Rng) -> Self::Value;
+    fn sample_vmf(mu: &Self::Value, kappa: f64, rng: &mut Rng) -> Self::Value {
+        Self::sample_vmf_with(mu, &Wood::new(Self::DIM, kappa), rng)
+    }
+    /// [`Orientation::sample_vmf`] with the sampler's constants computed beforehand (the same
+    /// draws).
+    fn sample_vmf_with(mu: &Self::Value, wood: &Wood, rng: &mut Rng) -> Self::Value;
     /// A draw from the uniform distribution on S^{D−1}.
     fn sample_uniform(rng: &mut Rng) -> Self::Value;
 }
@@ -46,19 +51,55 @@ pub struct Quaternion;
 #[derive(Debug, Clone, Copy)]
 pub struct Direction;
 
-/// Wood's (1994) rejection sampler for the component `W = μ·X` of a vMF variate on S^{p−1},
-/// `p = dim`: `b = (−2κ + √(4κ² + (p−1)²))/(p−1)`, `x₀ = (1−b)/(1+b)`,
-/// `c = κx₀ + (p−1) ln(1−x₀²)`; draw `Z ~ Beta((p−1)/2, (p−1)/2)`,
-/// `W = (1 − (1+b)Z)/(1 − (1−b)Z)`, accept when `κW + (p−1) ln(1 − x₀W) − c ≥ ln U`.
-fn wood_w(dim: usize, kappa: f64, rng: &mut Rng) -> f64 {
+/// The constants of Wood's (1994) rejection sampler for the component `W = μ·X` of a vMF
+/// variate on S^{p−1}, `p = dim`: `b = (−2κ + √(4κ² + (p−1)²))/(p−1)`, `x₀ = (1−b)/(1+b)`,
+/// `c = κx₀ + (p−1) ln(1−x₀²)`. They depend on the kernel only, so a density computes them once
+/// (the logarithm in `c` was a fifth of a draw's time when computed per draw).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Wood {
+    dim: usize,
+    kappa: f64,
+    b: f64,
+    x0: f64,
+    c: f64,
+}
+
+impl Wood {
+    pub fn new(dim: usize, kappa: f64) -> Wood {
+        let m = (dim - 1) as f64;
+        let b = m / (2.0 * kappa + (4.0 * kappa * kappa + m * m).sqrt()); // stable form of b
+        let x0 = (1.0 - b) / (1.0 + b);
+        let c = kappa * x0 + m * (1.0 - x0 * x0).ln();
+        Wood {
+            dim,
+            kappa,
+            b,
+            x0,
+            c,
+        }
+    }
+
+    /// The concentration these constants are for.
+    pub fn kappa(&self) -> f64 {
+        self.kappa
+    }
+}
+
+/// Wood's sampler: draw `Z ~ Beta((p−1)/2, (p−1)/2)`, `W = (1 − (1+b)Z)/(1 − (1−b)Z)`, accept
+/// when `κW + (p−1) ln(1 − x₀W) − c ≥ ln U`.
+fn wood_w(wood: &Wood, rng: &mut Rng) -> f64 {
+    let Wood {
+        dim,
+        kappa,
+        b,
+        x0,
+        c,
+    } = *wood;
     if kappa < 1e-12 {
         // Uniform on the sphere: the marginal of W is Beta((p−1)/2,(p−1)/2) mapped to [−1,1].
         return 2.0 * beta_half_dim(dim, rng) - 1.0;
     }
     let m = (dim - 1) as f64;
-    let b = m / (2.0 * kappa + (4.0 * kappa * kappa + m * m).sqrt()); // stable form of b
-    let x0 = (1.0 - b) / (1.0 + b);
-    let c = kappa * x0 + m * (1.0 - x0 * x0).ln();
     loop {
         let z = beta_half_dim(dim, rng);
         let w = (1.0 - (1.0 + b) * z) / (1.0 - (1.0 - b) * z);
@@ -185,10 +226,10 @@ impl Orientation for Quaternion {
         }
         (8.0 * PI * s * h / 3.0).ln()
     }
-    fn sample_vmf(mu: &Quat, kappa: f64, rng: &mut Rng) -> Quat {
+    fn sample_vmf_with(mu: &Quat, wood: &Wood, rng: &mut Rng) -> Quat {
         // Draw around the identity (mean e_w), then left-multiply by μ: q ↦ μ ⊗ q is an isometry
         // of S³ taking the identity to μ, so it carries the vMF of mean 1 to that of mean μ.
-        let w = wood_w(4, kappa, rng);
+        let w = wood_w(wood, rng);
         let v = uniform_s2_marsaglia(rng);
         let s = (1.0 - w * w).max(0.0).sqrt();
         rotation::qmul(mu, &[w, s * v[0], s * v[1], s * v[2]])
@@ -244,8 +285,8 @@ impl Orientation for Direction {
         }
         (4.0 * PI).ln() + special::ln_one_minus_exp_neg(kappa) - kappa.ln()
     }
-    fn sample_vmf(mu: &Vec3, kappa: f64, rng: &mut Rng) -> Vec3 {
-        let w = wood_w(3, kappa, rng);
+    fn sample_vmf_with(mu: &Vec3, wood: &Wood, rng: &mut Rng) -> Vec3 {
+        let w = wood_w(wood, rng);
         let (cp, sp) = uniform_circle(rng);
         let s = (1.0 - w * w).max(0.0).sqrt();
         // Orthonormal frame (e1, e2, μ).

@@ -14,11 +14,47 @@ fn splitmix64(state: &mut u64) -> u64 {
     z ^ (z >> 31)
 }
 
+/// Right edge `R` of the ziggurat's base layer and the common area `V` of its 128 layers
+/// (Marsaglia & Tsang 2000, for the unnormalised density `f(x) = e^{−x²/2}`).
+const ZIGGURAT_R: f64 = 3.442619855899;
+const ZIGGURAT_V: f64 = 9.91256303526217e-3;
+const ZIGGURAT_LAYERS: usize = 128;
+
+/// Layer edges `x[0] = V/f(R) > x[1] = R > … > x[128] = 0` and `f[k] = f(x[k])` (`f[0] = 0`:
+/// the base layer is the rectangle under `f(R)` plus the tail, together of area `V`). Layer `k`
+/// spans `[0, x[k]] × [f[k], f[k+1]]`, every layer of area `V`; a point `u·x[k]` below `x[k+1]`
+/// lies under the curve whatever its height.
+struct Ziggurat {
+    x: [f64; ZIGGURAT_LAYERS + 1],
+    f: [f64; ZIGGURAT_LAYERS + 1],
+}
+
+fn ziggurat() -> &'static Ziggurat {
+    static TABLE: std::sync::OnceLock<Ziggurat> = std::sync::OnceLock::new();
+    TABLE.get_or_init(|| {
+        let f = |x: f64| (-0.5 * x * x).exp();
+        let mut z = Ziggurat {
+            x: [0.0; ZIGGURAT_LAYERS + 1],
+            f: [0.0; ZIGGURAT_LAYERS + 1],
+        };
+        z.x[0] = ZIGGURAT_V / f(ZIGGURAT_R);
+        z.x[1] = ZIGGURAT_R;
+        // Each layer has area V: x[k+1] = f⁻¹(f(x[k]) + V/x[k]); the last edge is 0 exactly.
+        for k in 1..ZIGGURAT_LAYERS - 1 {
+            z.x[k + 1] = (-2.0 * (f(z.x[k]) + ZIGGURAT_V / z.x[k]).ln()).sqrt();
+        }
+        z.x[ZIGGURAT_LAYERS] = 0.0;
+        for k in 1..=ZIGGURAT_LAYERS {
+            z.f[k] = f(z.x[k]);
+        }
+        z
+    })
+}
+
 /// xoshiro256++ (Blackman & Vigna 2019): fast, 256-bit state, passes BigCrush.
 #[derive(Debug, Clone)]
 pub struct Rng {
     s: [u64; 4],
-    spare_normal: Option<f64>,
 }
 
 impl Rng {
@@ -36,10 +72,7 @@ impl Rng {
             splitmix64(&mut st),
             splitmix64(&mut st),
         ];
-        Rng {
-            s,
-            spare_normal: None,
-        }
+        Rng { s }
     }
 
     /// Next 64 random bits.
@@ -76,20 +109,36 @@ impl Rng {
         ((self.next_u64() as u128 * n as u128) >> 64) as usize
     }
 
-    /// Standard normal variate (Marsaglia's polar method; the second variate is kept).
+    /// Standard normal variate by Marsaglia & Tsang's (2000) ziggurat with 128 layers: one
+    /// 64-bit draw gives the layer (7 bits), the sign (1 bit) and the abscissa (53 bits); 98.8 %
+    /// of draws stop there, with one multiplication and one comparison — no logarithm, square
+    /// root or division (the polar method it replaced spent one of each per pair of variates).
     #[inline]
     pub fn normal(&mut self) -> f64 {
-        if let Some(z) = self.spare_normal.take() {
-            return z;
-        }
+        let z = ziggurat();
         loop {
-            let u = 2.0 * self.uniform() - 1.0;
-            let v = 2.0 * self.uniform() - 1.0;
-            let s = u * u + v * v;
-            if s > 0.0 && s < 1.0 {
-                let f = (-2.0 * s.ln() / s).sqrt();
-                self.spare_normal = Some(v * f);
-                return u * f;
+            let bits = self.next_u64();
+            let layer = (bits & 127) as usize;
+            let u = (bits >> 11) as f64 * (1.0 / (1u64 << 53) as f64);
+            let x = u * z.x[layer];
+            let sign = if bits & 128 == 0 { 1.0 } else { -1.0 };
+            if x < z.x[layer + 1] {
+                return sign * x; // inside the rectangle wholly under the curve
+            }
+            if layer == 0 {
+                // The tail beyond R (Marsaglia 1964): R + a with a ~ Exp(R) accepted w.p. e^{−a²/2}.
+                loop {
+                    let a = -self.uniform_open0().ln() / ZIGGURAT_R;
+                    let b = -self.uniform_open0().ln();
+                    if 2.0 * b > a * a {
+                        return sign * (ZIGGURAT_R + a);
+                    }
+                }
+            }
+            // The wedge between the curve and the rectangle's inner part.
+            let y = z.f[layer] + self.uniform() * (z.f[layer + 1] - z.f[layer]);
+            if y < (-0.5 * x * x).exp() {
+                return sign * x;
             }
         }
     }
@@ -133,6 +182,40 @@ mod tests {
         assert!((su / nf - 0.5).abs() < 5.0 * 0.289 / nf.sqrt());
         assert!((sz / nf).abs() < 5.0 / nf.sqrt());
         assert!((szz / nf - 1.0).abs() < 5.0 * 2f64.sqrt() / nf.sqrt());
+    }
+
+    /// The ziggurat's layers close (the top layer has area V too) and its variates follow Φ:
+    /// binned frequencies within 5 standard errors, tails included.
+    #[test]
+    fn ziggurat_variates_follow_the_normal_law() {
+        let z = ziggurat();
+        let top = z.x[ZIGGURAT_LAYERS - 1] * (1.0 - z.f[ZIGGURAT_LAYERS - 1]);
+        assert!((top - ZIGGURAT_V).abs() < 1e-6 * ZIGGURAT_V, "{top}");
+        let mut r = Rng::stream(4, 1);
+        let n = 1_000_000;
+        let edges = [-4.0, -3.0, -2.0, -1.0, -0.5, 0.0, 0.5, 1.0, 2.0, 3.0, 4.0];
+        let mut counts = vec![0usize; edges.len() + 1];
+        for _ in 0..n {
+            let x = r.normal();
+            counts[edges.partition_point(|&e| e <= x)] += 1;
+        }
+        // Φ by composite Simpson from −12 (error far below the bins' standard errors).
+        let phi = |x: f64| {
+            let (a, m) = (-12.0, 20_000);
+            let h = (x - a) / m as f64;
+            let f = |t: f64| (-0.5 * t * t).exp() / (2.0 * std::f64::consts::PI).sqrt();
+            let inner: f64 = (1..m)
+                .map(|i| f(a + i as f64 * h) * if i % 2 == 1 { 4.0 } else { 2.0 })
+                .sum();
+            (f(a) + f(x) + inner) * h / 3.0
+        };
+        for (b, &c) in counts.iter().enumerate() {
+            let lo = if b == 0 { 0.0 } else { phi(edges[b - 1]) };
+            let hi = if b == edges.len() { 1.0 } else { phi(edges[b]) };
+            let p = hi - lo;
+            let se = (n as f64 * p * (1.0 - p)).sqrt();
+            assert!((c as f64 - n as f64 * p).abs() < 5.0 * se + 1.0, "bin {b}: {c} vs {}", n as f64 * p);
+        }
     }
 
     #[test]
