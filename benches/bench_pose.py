@@ -252,6 +252,7 @@ def summarise(records):
             "errors": sum("error" in r for r in rs),
             "mean_time_s": float(np.nanmean([r["time_s"] for r in rs])) if any(
                 "error" not in r for r in rs) else None,
+            "mean_cpu_s": float(np.mean([r["cpu_s"] for r in rs])) if all("cpu_s" in r for r in rs) else None,
             "success_by_occlusion": by_occ}
         agree = [r["part_visibility_agree"] for r in rs if "part_visibility_agree" in r]
         if agree:
@@ -261,7 +262,7 @@ def summarise(records):
 
 def print_table(summary):
     head = f"{'setting':<11} {'method':<24} {'n':>3} {'succ':>6} {'strict':>7} " \
-           f"{'medADD mm':>10} {'med rot°':>9} {'med t mm':>9} {'time s':>7}"
+           f"{'medADD mm':>10} {'med rot°':>9} {'med t mm':>9} {'time s':>7} {'cpu s':>6}"
     print(head)
     print("-" * len(head))
 
@@ -272,7 +273,7 @@ def print_table(summary):
         print(f"{s['setting']:<11} {s['method']:<24} {s['scenes']:>3} {s['success_rate']:>6.0%} "
               f"{s['strict_success_rate']:>7.0%} {fmt(s['median_add_success'], 1e3):>10} "
               f"{fmt(s['median_rot_err_deg_success']):>9} {fmt(s['median_trans_err_success'], 1e3):>9} "
-              f"{fmt(s['mean_time_s']):>7}"
+              f"{fmt(s['mean_time_s']):>7} {fmt(s.get('mean_cpu_s')):>6}"
               + (f"  parts visible agree {s['part_visibility_agreement']:.0%}" if "part_visibility_agreement" in s else ""))
 
 
@@ -302,10 +303,15 @@ def main(argv=None):
                     help="drop the table plane (RANSAC, graspdens.visual.segment_plane) from the "
                          "synthetic scenes before every method, as a tabletop pipeline would")
     ap.add_argument("--cache", type=Path, help="pickle of the synthetic scenes: read if present, else written")
+    ap.add_argument("--before", metavar="REV", default=None,
+                    help="also run git revision REV's fast preset on the same scenes (method graspdens-fast@REV)")
+    ap.add_argument("--child", nargs=2, metavar=("JOB", "OUT"), help=argparse.SUPPRESS)
     ap.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "results" / "pose.json")
     ap.add_argument("--pictures", type=Path, default=Path("out/bench/pose"),
                     help="directory of the real-scan overlay PNGs")
     args = ap.parse_args(argv)
+    if args.child:
+        return _child(*args.child)
     if args.hierarchical and "graspdens-hierarchical" not in args.methods:
         args.methods.append("graspdens-hierarchical")
     if not DATA.exists():
@@ -330,6 +336,13 @@ def main(argv=None):
     if not args.no_real:
         cases += real_cases(DATA, bunny, model_pts, model_nrm)
 
+    methods = {**METHODS, **EXTRA_METHODS}
+    if args.before:
+        name = f"graspdens-fast@{args.before}"
+        for c in cases:
+            c["seed"] = args.seed + c["index"]
+        methods[name] = _graspdens_before(args.before, cases, model_pts, model_nrm, diameter)
+        args.methods.insert(0, name)
     records, skipped = [], {}
     for name in args.methods:
         mine = cases
@@ -342,10 +355,11 @@ def main(argv=None):
             rec = {"method": name, "setting": case["setting"], "index": case["index"],
                    "occlusion": case["occlusion"], "n_scene": len(case["points"]),
                    "n_target": case["n_target"]}
-            method = METHODS.get(name) or EXTRA_METHODS[name]
+            method = methods[name]
+            extra = {"case": case} if "@" in name else {}
             try:
                 est, dt = method(m_pts, m_nrm, case["points"], case["viewpoint"],
-                                 diameter=diam, seed=args.seed + case["index"])
+                                 diameter=diam, seed=args.seed + case["index"], **extra)
             except MethodUnavailable as exc:
                 skipped[name] = str(exc)
                 print(f"[skip] {name}: {exc}", flush=True)
@@ -356,7 +370,8 @@ def main(argv=None):
                 records.append(rec)
                 print(f"[{name}] {case['setting']} #{case['index']} ERROR {rec['error']}", flush=True)
                 continue
-            rec.update(time_s=dt, pose=np.asarray(est).tolist())
+            last = getattr(method, "last", None)
+            rec.update(time_s=dt, pose=np.asarray(est).tolist(), **(last if isinstance(last, dict) else {}))
             if case["gt"] is not None:
                 rec.update(evaluate(est, case["gt"], m_pts, diam))
             if name == "graspdens-hierarchical" and case["gt"] is not None:

@@ -403,6 +403,6 @@ def test_fast_matches_thorough_on_the_true_pose(bunny, bunny_model, bunny_scenes
     for est in (fast, thorough):
         assert add_error(est.pose, sc.pose_gt, points) < 0.1 * diameter
     assert add_error(fast.pose, thorough.pose, points) < 0.5 * voxel
-    # The thorough preset is the fast one with both partner signs, nothing else.
-    assert estimate_pose(bunny_model, scene, seed=5, method="fast", canonical_partner_sign=False).pose.tolist() \
-        == thorough.pose.tolist()
+    # The thorough preset is the fast one with both partner signs and 600 steps, nothing else.
+    again = estimate_pose(bunny_model, scene, seed=5, method="fast", canonical_partner_sign=False, steps=600)
+    assert again.pose.tolist() == thorough.pose.tolist()

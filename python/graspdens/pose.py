@@ -1,7 +1,7 @@
 """6-DoF pose estimation and recognition with visual models (thesis Chapter 3, SPEC §4).
 
 :func:`estimate_pose` finds the largest mode of the model/scene cross-correlation by annealed
-MCMC with parallel chains in the Rust core. Two presets:
+MCMC with parallel chains in the Rust core. Three presets:
 
 * ``method="reference"`` — Nuklei's algorithm and defaults (8 chains, n = min(|model|, 1000)
   particles per score, 10·n steps, 75 % single-point independent proposals, T from 0.5 to 0.05
@@ -11,9 +11,14 @@ MCMC with parallel chains in the Rust core. Two presets:
   scores (each model particle contributes ``min(s(x)/s_sat, 1)``, ``s_sat`` half the scene's
   median self-density, so the score is the fraction of the model the scene supports and dense
   clutter cannot outweigh a partly seen object), delayed acceptance on a 48-particle screen,
-  150 particles per score, 600 steps per chain, a greedy refinement of the two best chains, then
+  150 particles per score, 400 steps per chain, a greedy refinement of the two best chains, then
   the chains' bests and the 8 best hypotheses polished by point-to-plane ICP and ordered by
-  verification (``verify=False`` skips it). ``docs/vision.md`` explains each stage and why.
+  verification (``verify=False`` skips it). ``docs/vision.md`` explains each stage and why;
+* ``method="thorough"`` — ``fast`` as it was before its speed-up (600 steps per chain, a
+  point-pair table with both signs of every partner normal): kept for comparison
+  (``benches/bench_pose.py``).
+
+:attr:`PoseEstimate.stage_seconds` tells where a search's time went.
 
 Every preset value can be overridden by keyword (``steps=``, ``model_points=``, …). Results are
 identical for a seed whatever the number of threads. Integer settings must lie in the ranges of

@@ -38,6 +38,25 @@ fn solve6(mut a: [[f64; 6]; 6], mut b: [f64; 6]) -> Option<[f64; 6]> {
     Some(x)
 }
 
+/// Index of the point of `scene` (`tree` built on it) nearest to `p` among those within squared
+/// distance `max2`, if any. Only the leaves within the radius are visited: the pairing radius of
+/// the polish is a few bandwidths, so this is several times cheaper than an unbounded search.
+#[inline]
+fn nearest_within(tree: &KdTree, scene: &[Vec3], p: &Vec3, max2: f64) -> Option<usize> {
+    let order = tree.order();
+    let mut best: Option<(f64, usize)> = None;
+    tree.for_each_leaf_near(p, max2, |start, end| {
+        for &i in &order[start..end] {
+            let q = &scene[i as usize];
+            let d2 = (q[0] - p[0]).powi(2) + (q[1] - p[1]).powi(2) + (q[2] - p[2]).powi(2);
+            if d2 <= max2 && best.is_none_or(|(b, _)| d2 < b) {
+                best = Some((d2, i as usize));
+            }
+        }
+    });
+    best.map(|(_, i)| i)
+}
+
 /// Polish `x0` aligning `model` points onto the scene (`tree` built on `scene`, with `normals`).
 /// Stops after `iterations`, when fewer than 6 pairs are found, or when the step is below 1 µm
 /// and 1 µrad.
@@ -52,19 +71,16 @@ pub fn point_to_plane(
 ) -> Pose {
     let mut x = x0;
     let max2 = max_distance * max_distance;
-    let mut nn = Vec::with_capacity(1);
     for _ in 0..iterations {
         let mut a = [[0.0; 6]; 6];
         let mut b = [0.0; 6];
         let mut pairs = 0;
         for m in model {
             let p = x.apply(m);
-            tree.k_nearest(scene, &p, 1, &mut nn);
-            let Some(&(d2, j)) = nn.first() else { continue };
-            if d2 > max2 {
+            let Some(j) = nearest_within(tree, scene, &p, max2) else {
                 continue;
-            }
-            let (s, n) = (&scene[j as usize], &normals[j as usize]);
+            };
+            let (s, n) = (&scene[j], &normals[j]);
             let r = rotation::dot3(&rotation::sub3(&p, s), n);
             let c = rotation::cross(&p, n);
             let row = [c[0], c[1], c[2], n[0], n[1], n[2]];
@@ -134,5 +150,26 @@ mod tests {
         let got = point_to_plane(&pts[..800], &scene, &normals, &tree, start, 0.01, 30);
         assert!(rotation::norm3(&rotation::sub3(&got.t, &truth.t)) < 5e-4);
         assert!(rotation::rotation_distance(&got.q, &truth.q) < 5e-3);
+    }
+
+    /// The bounded search finds what an exhaustive one does: the nearest point when it lies
+    /// within the radius, nothing otherwise.
+    #[test]
+    fn nearest_within_matches_brute_force() {
+        let mut rng = Rng::stream(3, 0);
+        let pts: Vec<Vec3> = (0..2000)
+            .map(|_| [rng.uniform(), rng.uniform(), 0.1 * rng.uniform()])
+            .collect();
+        let tree = KdTree::build(&pts);
+        for _ in 0..500 {
+            let p = [rng.uniform(), rng.uniform(), 0.1 * rng.uniform()];
+            let r2 = (0.03 * rng.uniform()).powi(2);
+            let brute = (0..pts.len())
+                .map(|i| (rotation::norm3(&rotation::sub3(&pts[i], &p)).powi(2), i))
+                .min_by(|a, b| a.0.total_cmp(&b.0))
+                .filter(|&(d2, _)| d2 <= r2)
+                .map(|(_, i)| i);
+            assert_eq!(nearest_within(&tree, &pts, &p, r2), brute);
+        }
     }
 }

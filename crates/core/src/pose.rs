@@ -171,13 +171,15 @@ impl PoseSearch {
 
     /// The project's defaults: a pool of point-pair-vote hypotheses from 600 scene points (of
     /// object-sized segments) ranked by segment coverage, robust (saturated) scores, a
-    /// 48-particle delayed-acceptance screen, 150 particles per score, 600 steps per chain, a
-    /// greedy refinement of the two best chains, and the verification of the chains' bests and
-    /// the best hypotheses after an ICP polish.
+    /// 48-particle delayed-acceptance screen, 150 particles per score, 400 steps per chain (the
+    /// chains start from verified hypotheses: 600 solved no more benchmark scenes), a greedy
+    /// refinement of the two best chains, and the verification of the chains' bests and the
+    /// best hypotheses after an ICP polish; the point-pair table holds one canonical sign per
+    /// partner normal.
     pub fn fast(model_len: usize, diameter: f64, scene_bandwidth: f64, seed: u64) -> PoseSearch {
         PoseSearch {
             chains: 8,
-            steps: 600,
+            steps: 400,
             model_points: model_len.min(150),
             screen_points: 48,
             independent_fraction: 0.3,
@@ -195,8 +197,8 @@ impl PoseSearch {
     }
 
     /// The `fast` preset as it was before the speed-up of issue 10 (kept to compare with, and
-    /// for whoever wants the larger search): the point-pair table holds both signs of every
-    /// partner normal. Same results as that preset's, bit for bit, for a seed.
+    /// for whoever wants the larger search): 600 steps per chain, and the point-pair table holds
+    /// both signs of every partner normal.
     pub fn thorough(
         model_len: usize,
         diameter: f64,
@@ -204,6 +206,7 @@ impl PoseSearch {
         seed: u64,
     ) -> PoseSearch {
         PoseSearch {
+            steps: 600,
             canonical_partner_sign: false,
             ..PoseSearch::fast(model_len, diameter, scene_bandwidth, seed)
         }
