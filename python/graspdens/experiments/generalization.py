@@ -10,8 +10,10 @@ iii. ``parts`` candidate parts cut from ``L`` (Section 5.3.1), each scored by it
      ``m(p, L)`` (Eq. 5.6, ``c = 5``);
 iv.  the part of highest generality (``k = 1``);
 v.   ``o``'s generalisation-based initial density from it (Eq. 5.7 = Eq. 5.4 with one part), with
-     the *execution* bandwidths (the source object's learned kernels); optionally (``snap``, beyond
-     the thesis) its grasps settled on ``o``'s surface (:mod:`.snap`);
+     the *execution* bandwidths (the source object's learned kernels); by default (``transfer =
+     "refined"``, beyond the thesis) the part's alignment refined by upright ICP and its grasps
+     settled along their approach (:mod:`graspdens.learning.refine`, :mod:`graspdens.learning.settle`);
+     optionally (``snap``, beyond the thesis) its approaches turned onto ``o``'s normals (:mod:`.snap`);
 vi.  an exploration of ``o`` from that density.
 
 The success rates compared (Table 5.3) are those of the trials drawn from each initial density:
@@ -53,6 +55,7 @@ from ..learning.session import learn
 from .._atomic import atomic_write_text
 from ..learning.store import RunConfigError
 from ..learning.transfer import ALIGNMENT_VERSION, DEFAULT_C
+from ..learning.refine import REFINE_VERSION
 from ..learning.settle import settled_density
 from .snap import snapped_density
 
@@ -158,6 +161,9 @@ class GeneralizationConfig:
         d["objects"] = list(self.objects)
         d["comparison_bandwidths"] = list(self.comparison_bandwidths)
         d["execution_bandwidths"] = list(self.execution_bandwidths) if self.execution_bandwidths else None
+        # The estimators' versions: a directory made by other sampler or refinement code is refused.
+        d["alignment_version"] = ALIGNMENT_VERSION
+        d["refine_version"] = REFINE_VERSION if self.transfer == "refined" else None
         return {"format": _FORMAT, **d}
 
 

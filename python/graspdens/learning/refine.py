@@ -39,7 +39,11 @@ from ..density import R3S2Density
 from .initial import check_count, check_positive, check_seed, check_visual_model
 from .transfer import PartAlignment
 
-__all__ = ["DEFAULT_FINE_BANDWIDTHS", "refine_alignment", "upright_icp"]
+__all__ = ["DEFAULT_FINE_BANDWIDTHS", "REFINE_VERSION", "refine_alignment", "upright_icp"]
+
+#: Version of the refinement's method and defaults: the experiment's configuration records it, so
+#: a run directory of another version is refused (1: upright ICP of the 256 heaviest poses).
+REFINE_VERSION = 1
 
 #: Kernels (σ_t m, σ_r rad) of the visual models when refined poses are weighted: ≈ half the
 #: default visual models' point spacing (diameter / 40 ≈ 3 mm) and a third of their 0.3 rad.
@@ -103,7 +107,7 @@ def upright_icp(src: np.ndarray, src_n: np.ndarray, tgt: np.ndarray, tgt_n: np.n
     return m
 
 
-def refine_alignment(alignment: PartAlignment, visual_model: R3S2Density, *, top: int = 64,
+def refine_alignment(alignment: PartAlignment, visual_model: R3S2Density, *, top: int = 256,
                      max_distance: float = 0.01, iterations: int = 30, upright: bool = False,
                      fine_bandwidths: tuple[float, float] = DEFAULT_FINE_BANDWIDTHS,
                      n_correlation: int = 400, seed: int = 0) -> PartAlignment:
