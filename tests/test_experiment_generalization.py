@@ -136,25 +136,29 @@ def test_another_configuration_is_refused(tiny_run):
 
 
 def test_refined_transfer_puts_the_palms_at_the_standoff(tiny_run):
-    # Stage v settles every transferred grasp: its palm is 1–4 mm from the first surface point
-    # of the novel object's visual model in front of it (up to max_travel, grasps aimed at nothing).
+    # Stage v settles every transferred grasp: its palm is 1–4 mm from the first point of the
+    # novel object's visual model in its footprint, unless that needs a move beyond max_travel
+    # (or nothing is in the footprint), and then the grasp is where the alignment put it.
     from graspdens.conventions import matrix_from_quat
+    from graspdens.grasp.hand import BARRETT
+    from graspdens.learning.settle import DEFAULT_MAX_TRAVEL
 
     assert tiny_run.config.transfer == "refined"
     for name in OBJECTS:
         g = tiny_run.runs[name].generalization_initial.particles[:300]
         pts = tiny_run.runs[name].visual.positions
         z = matrix_from_quat(g[:, 3:])[:, :, 2]
-        gaps = []
         for x, zi in zip(g, z):
             d = pts - x[:3]
             ax = d @ zi
             lat = np.linalg.norm(d - ax[:, None] * zi, axis=1)
-            m = (lat <= 0.0445) & (ax >= -0.06)
-            if m.any():
-                gaps.append(ax[m].min())
-        gaps = np.array(gaps)
-        assert np.mean((gaps >= 0.001 - 1e-9) & (gaps <= 0.004 + 1e-9)) > 0.9
+            m = (lat <= BARRETT.palm_radius) & (ax >= -BARRETT.palm_depth)
+            if not m.any():
+                continue
+            gap = ax[m].min()
+            settled = 0.001 - 1e-9 <= gap <= 0.004 + 1e-9
+            # Left unmoved only if some stand-off s in [1, 4] mm would have needed |gap − s| > max_travel.
+            assert settled or gap - 0.001 > DEFAULT_MAX_TRAVEL or gap - 0.004 < -DEFAULT_MAX_TRAVEL, gap
 
 
 @pytest.mark.parametrize("bad, match", [
