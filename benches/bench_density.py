@@ -16,7 +16,9 @@ times each, keeping each number's best: the machine's load then weighs on both a
 prints both rows and the before/after ratio.
 
 Two clocks: wall time (best of 3) and, for the one-thread rows, the process CPU time
-(``*_cpu_us``), which other programs competing for the cores inflate much less.
+(``*_cpu_us``), which other programs competing for the cores inflate much less. Systematic
+resampling (ns per resampled particle, 2·10⁶ of them) is shown beside its own baseline measured
+in the same run: numpy filling fresh arrays of the same bytes ("memory speed").
 """
 from __future__ import annotations
 
@@ -74,13 +76,19 @@ def bench_size(n: int, threads: int, rng: np.random.Generator, numpy_too: bool =
         wall, cpu_s = best_time(fn)
         row[key] = 1e6 * wall / count
         if cpu:
-            row[key.replace("_us", "_cpu_us")] = 1e6 * cpu_s / count
+            stem, unit = key.rsplit("_", 1)
+            row[f"{stem}_cpu_{unit}"] = 1e6 * cpu_s / count
 
     gd.set_num_threads(1)
     per("eval_kdtree_1t_us", lambda: d.evaluate(queries, method="kdtree", normalized=True), m, cpu=True)
     per("eval_r3s2_kdtree_1t_us", lambda: s2.evaluate(s2_queries, method="kdtree", normalized=True), m, cpu=True)
     per("eval_linear_1t_us", lambda: d.evaluate(queries[:m_lin], method="linear", normalized=True), m_lin)
     per("sample_1t_us", lambda: d.sample(200_000, seed=2), 200_000, cpu=True)
+    # Systematic resampling against its baseline, memory speed: numpy filling fresh arrays with
+    # the bytes a resampled particle takes (7 + 2 float64: row, weight, cumulative weight).
+    big = 2_000_000
+    per("resample_1t_ns", lambda: d.resample(big, seed=3), big / 1000, cpu=True)
+    per("memory_fill_ns", lambda: np.full((big, 9), 1.0), big / 1000, cpu=True)
     gd.set_num_threads(threads)
     per("eval_kdtree_2t_us", lambda: d.evaluate(queries, method="kdtree", normalized=True), m)
     per("sample_2t_us", lambda: d.sample(200_000, seed=2), 200_000)
@@ -113,6 +121,7 @@ COLUMNS = [
     ("eval_kdtree_1t_cpu_us", "(cpu)", "{:.3f}"),
     ("eval_kdtree_2t_us", "eval kd 2t µs", "{:.3f}"),
     ("eval_r3s2_kdtree_1t_us", "R3xS2 kd 1t µs", "{:.3f}"),
+    ("eval_r3s2_kdtree_1t_cpu_us", "(cpu)", "{:.3f}"),
     ("eval_linear_1t_us", "eval lin 1t µs", "{:.2f}"),
     ("eval_numpy_us", "eval numpy µs", "{:.1f}"),
     ("speedup_eval_vs_numpy_1t", "× numpy", "{:.0f}"),
@@ -123,6 +132,8 @@ COLUMNS = [
     ("sample_numpy_us", "sample numpy µs", "{:.3f}"),
     ("speedup_sample_vs_numpy_1t", "× numpy", "{:.1f}"),
     ("speedup_sample_2t_vs_1t", "2t/1t", "{:.2f}"),
+    ("resample_1t_cpu_ns", "resample ns (cpu)", "{:.1f}"),
+    ("memory_fill_cpu_ns", "fill ns (cpu)", "{:.1f}"),
     ("cutoff", "cutoff", "{:.1f}"),
     ("kdtree_max_rel_err", "kd rel err", "{:.1e}"),
     ("linear_vs_numpy_max_rel_diff", "max rel diff", "{:.1e}"),
@@ -130,7 +141,8 @@ COLUMNS = [
 
 #: Columns compared before/after (smaller is better for every timing).
 COMPARED = ["eval_kdtree_1t_us", "eval_kdtree_1t_cpu_us", "eval_kdtree_2t_us", "eval_r3s2_kdtree_1t_us",
-            "sample_1t_us", "sample_1t_cpu_us", "sample_2t_us"]
+            "eval_r3s2_kdtree_1t_cpu_us", "sample_1t_us", "sample_1t_cpu_us", "sample_2t_us",
+            "resample_1t_cpu_ns", "memory_fill_cpu_ns"]
 
 
 def print_table(rows: list[dict], label_key: str | None = None) -> None:

@@ -76,6 +76,10 @@ fn sampling(c: &mut Criterion) {
     c.bench_function("sample_one_draw/10000", |b| {
         b.iter(|| black_box(d.draw(&mut rng)))
     });
+    // Systematic resampling, 10⁶ particles per iteration (compare with writing the same bytes).
+    c.bench_function("resample/1000000", |b| {
+        b.iter(|| black_box(d.resample(1_000_000, 3).unwrap()))
+    });
 }
 
 criterion_group!(benches, evaluation, sampling);
