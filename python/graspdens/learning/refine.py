@@ -5,8 +5,9 @@ own kernels (≈ 3 mm, 0.3 rad). Those kernels let ``d_v^c`` be wide — ≈ 0.3
 peak — and on the built-in objects (surfaces of revolution) it holds ridges at 0.9 of the peak:
 the transferred grasps come out 13–42° off the novel surface, while a Barrett grasp succeeds
 only within ≈ 0.01 rad of flush (docs/generalization.md). Measured on the four parts the
-experiment selected: grasps moved by ``h`` succeed 0–1.7 %, the same grasps moved by the *best*
-pose refined by ICP 0.3–33 % (goblet: 1 % → 33 %).
+experiment selected: grasps moved by ``h`` succeed 0.3–1.3 %, the same grasps moved by the *best*
+pose refined by ICP 0.3–33 % (goblet: 1 % → 33 %); with ``upright=True`` and the grasps settled
+(:mod:`.settle`), the experiment's generalisation-based densities succeed 0.4–54 %.
 
 Method (:func:`refine_alignment`), for one :class:`~.transfer.PartAlignment`:
 
@@ -14,8 +15,11 @@ Method (:func:`refine_alignment`), for one :class:`~.transfer.PartAlignment`:
    effective sample size is 1–100);
 2. each is refined by point-to-plane ICP (:func:`graspdens.multiview.icp.icp_point_to_plane`) of
    the part's visual points onto the object's visual model, pairs within ``max_distance`` whose
-   normals agree within 45°: a local maximiser of the surfaces' overlap, as the thesis' pose
-   search would refine a mode;
+   normals agree within 45°: a local maximiser of the surfaces' overlap. With ``upright=True``
+   the pose's tilt is removed first and the ICP moves only along translations and rotations
+   about +z (:func:`upright_icp`): both objects stand upright on a table (+z up), so a part of
+   one sits on the other by a yaw and a translation — 6-DoF ICP from a tilted pose converges
+   to a tilted local fit on these surfaces of revolution;
 3. the refined poses are weighted by ``d̃_v^c``, the cross-correlation of Eq. 5.2 with both visual
    models at the *fine* kernels ``fine_bandwidths`` (default 1.5 mm, 0.1 rad): the same target,
    but with kernels as narrow as the surface sampling allows, so a pose that fits the surface to
