@@ -10,7 +10,7 @@ import pytest
 import graspdens as gd
 from graspdens.conventions import compose_poses, quat_from_axis_angle, rotation_distance
 from graspdens.grasp.density import approach_poses
-from graspdens.learning.generalize import LearnedObject, Part, align_part, generalized_density
+from graspdens.learning.generalize import LearnedObject, Part, generalized_density
 from graspdens.learning.refine import refine_alignment
 from graspdens.learning.settle import settle_grasps, settled_density
 from graspdens.learning.transfer import PartAlignment
