@@ -501,3 +501,19 @@ def test_the_choice_maximises_the_density_smoothed_by_the_pose_error(mug):
 def test_bad_choice_uncertainty(mug, bad, err):
     with pytest.raises(err, match="uncertainty"):
         choose_grasp(two_peaks(), IDENTITY, obj=mug, reach=ReachModel(), candidates=5, uncertainty=bad)
+
+
+def test_scene_segments_split_separate_objects():
+    from graspdens.learning.support import scene_segments
+
+    rng = np.random.default_rng(4)
+    a = rng.uniform(-0.02, 0.02, (300, 3))                        # a dense blob
+    b = rng.uniform(-0.01, 0.01, (120, 3)) + [0.2, 0.0, 0.0]       # another, 18 cm away
+    c = rng.uniform(-0.001, 0.001, (5, 3)) + [0.0, 0.3, 0.0]       # a speck
+    pts = np.r_[b, c, a]
+    nrm = np.tile([0.0, 0.0, 1.0], (len(pts), 1))
+    scene = gd.R3S2Density(np.c_[pts, nrm], position_bandwidth=0.003, orientation_bandwidth=0.3)
+    segs = scene_segments(scene, 0.01, 30)
+    assert [len(s) for s in segs] == [300, 120]                      # largest first, speck dropped
+    assert set(segs[0]) == set(range(125, 425)) and set(segs[1]) == set(range(120))
+    assert scene_segments(scene, 0.5, 30)[0].size == len(pts)        # a long link joins them all
