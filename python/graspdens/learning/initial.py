@@ -84,6 +84,16 @@ def check_positive(x, name: str, *, hi: float = math.inf) -> float:
     return v
 
 
+def check_bandwidth_pair(pair, name: str, *, hi_t: float = 1.0) -> tuple[float, float]:
+    """``(σ_t, σ_r)``: a pair of positive finite numbers, σ_t ≤ ``hi_t`` m and σ_r ≤ π rad."""
+    try:
+        sigma_t, sigma_r = pair
+    except (TypeError, ValueError):
+        raise TypeError(f"{name} must be a pair (σ_t m, σ_r rad), got {pair!r}") from None
+    return (check_positive(sigma_t, f"{name}[0] (σ_t, m)", hi=hi_t),
+            check_positive(sigma_r, f"{name}[1] (σ_r, rad)", hi=math.pi))
+
+
 def check_standoff(standoff) -> tuple[float, float]:
     """``(lo, hi)`` metres with ``0 <= lo <= hi <= 0.1`` (a scalar means ``lo = hi``)."""
     if isinstance(standoff, (int, float, np.integer, np.floating)) and not isinstance(standoff, (bool, np.bool_)):

@@ -40,7 +40,7 @@ from scipy.spatial import cKDTree
 from ..conventions import matrix_from_quat, quat_from_matrix
 from ..correlation import cross_correlation
 from ..density import R3S2Density
-from .initial import check_count, check_positive, check_seed, check_visual_model
+from .initial import check_bandwidth_pair, check_count, check_positive, check_seed, check_visual_model
 from .transfer import PartAlignment
 
 __all__ = ["DEFAULT_FINE_BANDWIDTHS", "REFINE_VERSION", "refine_alignment", "upright_icp"]
@@ -132,12 +132,7 @@ def refine_alignment(alignment: PartAlignment, visual_model: R3S2Density, *, top
     n_corr = check_count(n_correlation, "n_correlation", hi=1_000_000)
     if not isinstance(upright, (bool, np.bool_)):
         raise TypeError(f"upright must be a bool, got {type(upright).__name__}")
-    try:
-        fine_t, fine_r = fine_bandwidths
-    except (TypeError, ValueError):
-        raise TypeError(f"fine_bandwidths must be a pair (σ_t m, σ_r rad), got {fine_bandwidths!r}") from None
-    fine_t = check_positive(fine_t, "fine_bandwidths[0] (σ_t, m)", hi=1.0)
-    fine_r = check_positive(fine_r, "fine_bandwidths[1] (σ_r, rad)", hi=math.pi)
+    fine_t, fine_r = check_bandwidth_pair(fine_bandwidths, "fine_bandwidths")
     seed = check_seed(seed)
 
     lw = alignment.log_weights

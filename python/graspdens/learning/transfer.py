@@ -57,7 +57,7 @@ from numpy.typing import ArrayLike, NDArray
 from ..conventions import compose_poses
 from ..correlation import cross_correlation, sample_cross_correlation
 from ..density import R3S2Density, SE3Density
-from .initial import check_count, check_positive, check_seed, check_visual_model
+from .initial import check_bandwidth_pair, check_count, check_positive, check_seed, check_visual_model
 from .parts import Part
 
 __all__ = ["ALIGNMENT_VERSION", "DEFAULT_C", "NoAlignmentError", "PartAlignment", "align_part", "alignment_mixture",
@@ -258,12 +258,7 @@ def align_part(part: Part, visual_model: R3S2Density, *, c: float = DEFAULT_C, n
     if refine_bandwidth is None:
         sigma_t, sigma_r = 2 * visual_model.position_bandwidth, 0.2
     else:
-        try:
-            sigma_t, sigma_r = refine_bandwidth
-        except (TypeError, ValueError):
-            raise TypeError(f"refine_bandwidth must be a pair (σ_t m, σ_r rad), got {refine_bandwidth!r}") from None
-        sigma_t = check_positive(sigma_t, "refine_bandwidth[0] (σ_t, m)", hi=1e3)
-        sigma_r = check_positive(sigma_r, "refine_bandwidth[1] (σ_r, rad)", hi=math.pi)
+        sigma_t, sigma_r = check_bandwidth_pair(refine_bandwidth, "refine_bandwidth", hi_t=1e3)
     seeds = _seeds(seed, 0, 2 + rounds)
     corr_seed = seeds[0] % 2**63  # one set of p_v draws for every pose: comparable d̂_v
 
