@@ -107,3 +107,24 @@ def test_learn_on_a_table_starts_from_the_tabletop_density(monkeypatch, tmp_path
                         simulator_options={"table": UPRIGHT, "spread": 0.2}, max_approach_tilt=1.2)
     assert calls == {"obj": "goblet", "table": UPRIGHT, "max_tilt": 1.2, "options": {"spread": 0.2}}
     assert res.summary()["trials"] == 30
+
+
+def test_unreachable_trials_are_stored_where_they_were_drawn(tmp_path):
+    # Random orientations: about half approach from below and fail unexecuted, scattered through
+    # each batch. Every trial must be stored once, under its own index, with its own reason.
+    rng = np.random.default_rng(8)
+    q = rng.normal(size=(200, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    pos = rng.uniform(-0.05, 0.05, (200, 3)) + [0, 0, 0.2]      # high above the goblet: no contact
+    initial = gd.SE3Density(np.c_[pos, q], position_bandwidth=0.002, orientation_bandwidth=0.05)
+    out = tmp_path / "run"
+    res = session.learn("goblet", trials=80, rounds=1, evaluation=0, workers=1, progress=False,
+                        initial=initial, out=out, simulator_options={"table": UPRIGHT},
+                        max_approach_tilt=math.pi / 2)
+    t = gd.learning.load_trials(out)
+    assert np.array_equal(t.index, np.arange(80))
+    assert np.array_equal(t.pose, res.trials.pose)
+    below = -matrix_from_quat(t.pose[:, 3:])[:, 2, 2] < 0.0       # approach tilted beyond 90°
+    assert 10 < below.sum() < 70
+    assert np.array_equal(t.reason == "unreachable", below)
+    assert np.array_equal(res.trials.reason, t.reason) and not t.success[below].any()

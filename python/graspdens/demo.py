@@ -1,16 +1,18 @@
-"""The quick-start demo: a robot learns to grasp a mug by exploration, then grasps it on a table
-through its sensor (thesis Chapters 2 and 4).
+"""The quick-start demo: a robot learns to grasp a mug standing on a table by exploration, then
+grasps it wherever it lies, seen through its sensor (thesis Chapters 2 and 4).
 
-1. Learning (:func:`graspdens.learning.learn`): the mug's vision-based initial grasp density
-   (inward normals, uniform spin, 1–4 mm stand-off) is the first proposal; ``rounds`` rounds of
-   MuJoCo trials with the Barrett hand (Ferrari–Canny ε > 0.05 = success) each learn the
-   importance-weighted density of all successes so far (balance heuristic), which becomes the
-   next round's proposal; ``evaluation`` trials drawn from the final density measure it. The run
-   directory ``OUT/learn`` resumes: a second demo reuses every trial.
+1. Learning (:func:`graspdens.learning.learn` with the table): the mug stands on its table; its
+   tabletop initial grasp density (surface points of its visual model, approaches within the
+   arm's cone, hands that start clear of table and mug; docs/robot.md) is the first proposal;
+   ``rounds`` rounds of MuJoCo trials with the Barrett hand (Ferrari–Canny ε > 0.05 = success)
+   each learn the importance-weighted density of all successes so far (balance heuristic),
+   which becomes the next round's proposal; ``evaluation`` trials drawn from the final density
+   measure it. The run directory ``OUT/learn_table`` resumes: a second demo reuses every trial.
 2. The robot scenario (:class:`graspdens.learning.RobotScenario`): the mug is dropped on a
    table, scanned among clutter, its pose estimated, the learned density aligned with the
    estimate, unreachable grasps (table, approach cone, workspace) excluded, and the most likely
-   remaining grasp executed — ``drops`` times, with the estimated pose and with the true one.
+   remaining grasp under the pose estimate's error executed — ``drops`` times, with the
+   estimated pose and with the true one.
 3. Densities on SE(3): sampling and kd-tree evaluation timings of the learned density.
 
 Writes ``figure.png``, ``robot.png`` and ``summary.json`` to the output directory and prints the
@@ -34,18 +36,22 @@ def run(out_dir: str | os.PathLike[str] = "out/demo", *, trials: int = 10_000, r
         evaluation: int = 1000, drops: int = 6, workers: int | None = None, seed: int = 0,
         show_progress: bool = True) -> dict:
     """Run the demo and return its summary (also written to ``out_dir/summary.json``)."""
-    from .learning import RobotScenario, learn
-    from .learning.initial import object_initial_density
+    from .learning import ROBOT_APPROACH_TILT, ROBOT_TABLE, RobotScenario, learn
+    from .learning.initial_tabletop import object_tabletop_density
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    initial = object_initial_density(OBJECT, seed=seed)
-    res = learn(OBJECT, trials=trials, rounds=rounds, out=out / "learn", seed=seed, workers=workers,
-                evaluation=evaluation, initial=initial, progress=show_progress)
+    initial = object_tabletop_density(OBJECT, table=ROBOT_TABLE, max_tilt=ROBOT_APPROACH_TILT, seed=seed,
+                                      progress=show_progress)
+    run_dir = out / "learn_table"
+    res = learn(OBJECT, trials=trials, rounds=rounds, out=run_dir, seed=seed, workers=workers,
+                evaluation=evaluation, initial=initial, progress=show_progress,
+                simulator_options={"table": ROBOT_TABLE}, max_approach_tilt=ROBOT_APPROACH_TILT)
     t_learn = time.perf_counter() - t0
     summary: dict = {"object": OBJECT, "learning": res.summary(), "learning_wall_seconds": round(t_learn, 1),
-                     "run_directory": str(out / "learn")}
+                     "learned_on": "table (the object standing on its base, the arm's approach cone)",
+                     "run_directory": str(run_dir)}
     attempts = []
     if res.density is not None and drops > 0:
         robot = RobotScenario(OBJECT)
@@ -109,7 +115,7 @@ def _density_timings(density, seed: int) -> dict:
 
 def _print(summary: dict, out: Path) -> None:
     s = summary["learning"]
-    print(f"\ngraspdens demo — learning to grasp a {summary['object']} by exploration "
+    print(f"\ngraspdens demo — learning to grasp a {summary['object']} on a table by exploration "
           f"({s['trials']} MuJoCo trials, {len(s['rounds'])} batches, {summary['learning_wall_seconds']} s)")
     print(f"  {'round':>5} {'trials':>7} {'success':>8}   σ_t (mm)  σ_r (rad)")
     for r in s["rounds"]:
@@ -117,7 +123,7 @@ def _print(summary: dict, out: Path) -> None:
         bws = f"{bw['position_bandwidth'] * 1e3:9.2f} {bw['orientation_bandwidth']:10.4f}" if bw else ""
         name = "eval" if r["evaluation"] else str(r["round"])
         print(f"  {name:>5} {r['trials']:>7} {r['success_rate']:>8.1%}  {bws}")
-    print(f"  initial density: {s['initial_success_rate']:.1%} success;  learned density: "
+    print(f"  tabletop initial density: {s['initial_success_rate']:.1%} success;  learned density: "
           f"{(s['learned_success_rate'] or 0):.1%} (thesis' robot: about 60 %)")
     if "robot" in summary:
         for key, label in (("estimated_pose", "estimated pose"), ("true_pose", "true pose given")):

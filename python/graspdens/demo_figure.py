@@ -16,7 +16,7 @@ from .conventions import matrix_from_quat
 __all__ = ["learning_figure"]
 
 _REASON_COLOURS = {"success": "seagreen", "not force-closure": "goldenrod", "initial collision": "indianred",
-                   "no contact": "slategray", "no feasible grasp": "black"}
+                   "no contact": "slategray", "unreachable": "plum", "no feasible grasp": "black"}
 
 
 def learning_figure(path: Path, res, initial, attempts, obj_name: str) -> None:

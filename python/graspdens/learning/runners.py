@@ -19,7 +19,8 @@ from numpy.typing import NDArray
 
 __all__ = ["SimulatorRunner", "FunctionRunner"]
 
-Chunk = tuple[int, NDArray[np.bool_], NDArray[np.float64], list]
+#: ``(where, success, epsilon, reasons)``: ``where`` a start index (consecutive trials) or an index array.
+Chunk = tuple[int | NDArray[np.intp], NDArray[np.bool_], NDArray[np.float64], list]
 
 
 class SimulatorRunner:
@@ -77,7 +78,9 @@ class SimulatorRunner:
         ok = self.reachable(poses)
         if not ok.all():
             out = np.flatnonzero(~ok)
-            yield out[0], np.zeros(len(out), bool), np.zeros(len(out)), ["unreachable"] * len(out)
+            # The unreachable trials are scattered through the batch: yield their indices, not a
+            # start (a start would stand for the contiguous run out[0], out[0] + 1, ...).
+            yield out, np.zeros(len(out), bool), np.zeros(len(out)), ["unreachable"] * len(out)
         idx = np.flatnonzero(ok)
         if len(idx) == 0:
             return
