@@ -72,7 +72,7 @@ def run(out_dir: str | os.PathLike[str] = "out/demo", *, trials: int = 10_000, r
         summary["density"] = _density_timings(res.density, seed)
     from .demo_figure import learning_figure
 
-    learning_figure(out / "figure.png", res, initial, attempts, OBJECT)
+    learning_figure(out / "figure.png", res, initial, attempts, OBJECT, where="on a table")
     tmp = out / "summary.json.tmp"
     tmp.write_text(json.dumps(summary, indent=2))
     tmp.replace(out / "summary.json")

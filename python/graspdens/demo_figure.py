@@ -19,7 +19,8 @@ _REASON_COLOURS = {"success": "seagreen", "not force-closure": "goldenrod", "ini
                    "no contact": "slategray", "unreachable": "plum", "no feasible grasp": "black"}
 
 
-def learning_figure(path: Path, res, initial, attempts, obj_name: str) -> None:
+def learning_figure(path: Path, res, initial, attempts, obj_name: str, where: str = "") -> None:
+    """The figure of the module doc; ``where`` qualifies the title (e.g. ``"on a table"``)."""
     import matplotlib
 
     matplotlib.use("Agg", force=False)
@@ -42,7 +43,8 @@ def learning_figure(path: Path, res, initial, attempts, obj_name: str) -> None:
     _bandwidths(fig.add_subplot(2, 3, 4), learning)
     _reasons(fig.add_subplot(2, 3, 5), res)
     _robot(fig.add_subplot(2, 3, 6), attempts)
-    fig.suptitle(f"graspdens: learning to grasp the {obj_name} by exploration (MuJoCo, Barrett hand, "
+    fig.suptitle(f"graspdens: learning to grasp the {obj_name}{' ' + where if where else ''} by exploration "
+                 f"(MuJoCo, Barrett hand, "
                  f"Ferrari–Canny ε > 0.05)", fontsize=13)
     fig.tight_layout()
     tmp = path.with_name(path.stem + ".tmp.png")
