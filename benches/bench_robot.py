@@ -72,7 +72,8 @@ def axis_error(a, b) -> float:
 
 def run_object(obj, density, args) -> dict:
     drop_options = {} if args.tilt is None else {"tilt": math.radians(args.tilt)}
-    robot = RobotScenario(obj, candidates=args.candidates, chains=args.chains, drop_options=drop_options)
+    robot = RobotScenario(obj, candidates=args.candidates, chains=args.chains, drop_options=drop_options,
+                          symmetric=obj in SYMMETRIC and not args.no_symmetry)
     rows = {}
     for given in (True, False):
         ok, rej, secs, perr, rerr, aerr, upright, feasible = [], {}, [], [], [], [], [], []
@@ -124,6 +125,8 @@ def main(argv=None) -> int:
     p.add_argument("--workers", type=int, default=2, help="workers for learning a missing density")
     p.add_argument("--json", type=Path)
     p.add_argument("--verbose", action="store_true")
+    p.add_argument("--no-symmetry", action="store_true",
+                   help="do not average the choice over the yaw of objects of revolution (goblet, wine glass)")
     args = p.parse_args(argv)
     if not 1 <= args.drops <= 100_000:
         p.error(f"--drops must be within [1, 100000], got {args.drops}")

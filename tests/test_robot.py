@@ -517,3 +517,29 @@ def test_scene_segments_split_separate_objects():
     assert [len(s) for s in segs] == [300, 120]                      # largest first, speck dropped
     assert set(segs[0]) == set(range(125, 425)) and set(segs[1]) == set(range(120))
     assert scene_segments(scene, 0.5, 30)[0].size == len(pts)        # a long link joins them all
+
+
+def test_a_symmetric_choice_averages_over_the_unobservable_yaw(mug):
+    # A ring of grasps around the axis (any yaw works) against a denser single spot: by density
+    # alone the spot wins; averaged over the yaw the estimate cannot know, the ring does.
+    ring_yaw = np.linspace(0, 2 * np.pi, 60, endpoint=False)
+    turns = np.c_[np.zeros((60, 3)), np.cos(ring_yaw / 2), np.zeros((60, 2)), np.sin(ring_yaw / 2)]
+    ring = compose_poses(turns, np.tile(hand([0.04, 0.0, 0.25]), (60, 1)))   # each turned with its place
+    spot = np.tile(hand([0.0, 0.0, 0.30]), (6, 1))
+    density = gd.SE3Density(np.r_[ring, spot], position_bandwidth=0.0005, orientation_bandwidth=0.01)
+    kw = dict(obj=mug, reach=ReachModel(), candidates=600, seed=3, uncertainty=(0.001, 0.0))
+    plain = choose_grasp(density, IDENTITY, **kw)
+    sym = choose_grasp(density, IDENTITY, symmetric=True, **kw)
+    assert plain.grasp_world[2] > 0.29 and abs(sym.grasp_world[2] - 0.25) < 0.005
+    # Independently: the yaw-averaged smoothed density, one turn at a time, is highest there.
+    g = density.sample(600, seed=3)
+    wide = density.with_bandwidths(position_bandwidth=np.hypot(0.0005, 0.001), orientation_bandwidth=0.01)
+    avg = np.zeros(len(g))
+    for k in range(72):
+        h = np.pi * k / 72
+        turn = np.array([0, 0, 0, np.cos(h), 0, 0, np.sin(h)])
+        avg += wide.evaluate(compose_poses(np.repeat(turn[None], len(g), 0), g)) / 72
+    chosen = np.flatnonzero(np.all(np.isclose(g, sym.grasp_world), axis=1))
+    assert len(chosen) == 1 and np.isclose(avg[chosen[0]], avg.max(), rtol=1e-9)
+    with pytest.raises(TypeError, match="symmetric"):
+        choose_grasp(density, IDENTITY, symmetric="yes", **kw)

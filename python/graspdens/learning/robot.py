@@ -151,7 +151,7 @@ def near_any(grasps, others, position: float, orientation: float) -> np.ndarray:
 def choose_grasp(density, object_pose, *, obj, reach: ReachModel, candidates: int = 1000,
                  seed: int = 0, table_world=IDENTITY_POSE, simulator_options=None,
                  exclude=None, exclusion=EXCLUSION,
-                 uncertainty=CHOICE_UNCERTAINTY) -> GraspChoice:
+                 uncertainty=CHOICE_UNCERTAINTY, symmetric: bool = False) -> GraspChoice:
     """Steps 4–6 of the module doc: the most likely achievable grasp given ``object_pose``.
 
     Candidates are drawn from the aligned density; the choice maximises, among the feasible
@@ -160,6 +160,11 @@ def choose_grasp(density, object_pose, *, obj, reach: ReachModel, candidates: in
     with kernel ``√(σ² + σ_u²)`` — exact in position, the small-angle equivalent for the
     orientation kernel. ``uncertainty=None`` chooses by the density itself (the thesis'
     maximum likelihood). ``log_density`` of the result is the aligned density's own.
+
+    ``symmetric``: the object is a solid of revolution about its +z axis, so the estimate's yaw
+    about that axis is arbitrary (uniform) — the score is then also averaged over
+    :data:`SYMMETRY_YAWS` turns of the grasp about the axis, ``mean_k p(R_z(2πk/K) ∘ g_obj)``
+    with ``g_obj = inv(object_pose) ∘ g``: the expected density over the yaw error.
 
     ``density``: grasp density in the object frame (:class:`~graspdens.SE3Density`);
     ``object_pose`` ``(7,)`` believed object → world; ``table_world`` ``(7,)`` the believed
@@ -191,7 +196,12 @@ def choose_grasp(density, object_pose, *, obj, reach: ReachModel, candidates: in
     if not ok.any():
         return GraspChoice(np.full(7, np.nan), float("-inf"), len(g), 0, counts)
     idx = np.flatnonzero(ok)
-    score = log_density(_smoothed(aligned, uncertainty), g[idx])
+    if not isinstance(symmetric, (bool, np.bool_)):
+        raise TypeError(f"symmetric must be a bool, got {type(symmetric).__name__}")
+    if symmetric:
+        score = _yaw_averaged(_smoothed(density, uncertainty), compose_poses(invert_pose(pose)[None, :], g[idx]))
+    else:
+        score = log_density(_smoothed(aligned, uncertainty), g[idx])
     best = idx[int(np.argmax(score))]
     return GraspChoice(g[best], float(log_density(aligned, g[best][None])[0]), len(g), len(idx), counts)
 
@@ -207,6 +217,24 @@ def check_uncertainty(uncertainty) -> tuple[float, float] | None:
     if not (math.isfinite(st) and math.isfinite(sr) and st >= 0 and 0 <= sr <= math.pi):
         raise ValueError(f"uncertainty must be (σ_t ≥ 0 m, 0 ≤ σ_r ≤ π rad), got ({st}, {sr})")
     return st, sr
+
+
+#: Turns about the axis of an object of revolution averaged by a symmetric choice (5° apart:
+#: finer than the smoothed kernels' ≈ 0.1 rad angular width at the objects' 3–4 cm radius).
+SYMMETRY_YAWS = 72
+
+
+def _yaw_averaged(density, grasps_object) -> np.ndarray:
+    """``log mean_k density(R_z(2πk/K) ∘ g)`` for object-frame grasps ``(n, 7)``."""
+    k = np.arange(SYMMETRY_YAWS)
+    half = np.pi * k / SYMMETRY_YAWS
+    turns = np.zeros((SYMMETRY_YAWS, 7))
+    turns[:, 3], turns[:, 6] = np.cos(half), np.sin(half)
+    n = len(grasps_object)
+    turned = compose_poses(np.repeat(turns, n, axis=0), np.tile(grasps_object, (SYMMETRY_YAWS, 1)))
+    values = density.evaluate(turned).reshape(SYMMETRY_YAWS, n).mean(axis=0)
+    with np.errstate(divide="ignore"):
+        return np.log(values)
 
 
 def _smoothed(density, uncertainty):
@@ -229,6 +257,8 @@ class RobotScenario:
     :func:`drop_object`; ``simulator_options`` keywords of :class:`GraspSimulator` (not ``table``);
     ``choice_uncertainty`` the pose-error kernel of the grasp choice (:func:`choose_grasp`,
     default :data:`CHOICE_UNCERTAINTY`, ``None`` for plain maximum likelihood);
+    ``symmetric`` the object is a solid of revolution about its +z axis (its estimated yaw is
+    arbitrary: the choice averages over it, :func:`choose_grasp`);
     ``pose_prior`` the support prior of the pose estimate
     (:data:`~graspdens.learning.support.SUPPORT_PRIORS`, or ``"auto"``: ``"upright"`` when the
     drop's release tilt is at most :data:`UPRIGHT_TILT` — such drops settle on the base — else
@@ -238,7 +268,7 @@ class RobotScenario:
     def __init__(self, obj, *, reach: ReachModel | None = None, candidates: int = 1000,
                  chains: int = 8, scene_options: dict | None = None, drop_options: dict | None = None,
                  simulator_options: dict | None = None, pose_prior: str = "auto",
-                 choice_uncertainty=CHOICE_UNCERTAINTY):
+                 choice_uncertainty=CHOICE_UNCERTAINTY, symmetric: bool = False):
         from .. import visual
         from .support import SUPPORT_PRIORS
 
@@ -249,6 +279,9 @@ class RobotScenario:
         self.candidates = candidates
         self.chains = chains
         self.choice_uncertainty = check_uncertainty(choice_uncertainty)
+        if not isinstance(symmetric, (bool, np.bool_)):
+            raise TypeError(f"symmetric must be a bool, got {type(symmetric).__name__}")
+        self.symmetric = bool(symmetric)
         self.scene_options = {**SCENE_OPTIONS, **(scene_options or {})}
         self.drop_options = dict(drop_options or {})
         self.simulator_options = dict(simulator_options or {})
@@ -301,7 +334,8 @@ class RobotScenario:
         return choose_grasp(density, object_pose, obj=self.object, reach=self.reach,
                             candidates=self.candidates, seed=seed, table_world=table_world,
                             simulator_options=self.simulator_options, exclude=exclude,
-                            exclusion=exclusion, uncertainty=self.choice_uncertainty)
+                            exclusion=exclusion, uncertainty=self.choice_uncertainty,
+                            symmetric=self.symmetric)
 
     def execute(self, grasp_world, true_pose) -> tuple[TrialResult, np.ndarray]:
         """The trial in the true object frame: ``(result, grasp_object)``."""
