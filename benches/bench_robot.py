@@ -73,7 +73,7 @@ def axis_error(a, b) -> float:
 def run_object(obj, density, args) -> dict:
     drop_options = {} if args.tilt is None else {"tilt": math.radians(args.tilt)}
     robot = RobotScenario(obj, candidates=args.candidates, chains=args.chains, drop_options=drop_options,
-                          symmetric=obj in SYMMETRIC and not args.no_symmetry)
+                          symmetric=obj in SYMMETRIC and args.symmetric)
     rows = {}
     for given in (True, False):
         ok, rej, secs, perr, rerr, aerr, upright, feasible = [], {}, [], [], [], [], [], []
@@ -125,8 +125,9 @@ def main(argv=None) -> int:
     p.add_argument("--workers", type=int, default=2, help="workers for learning a missing density")
     p.add_argument("--json", type=Path)
     p.add_argument("--verbose", action="store_true")
-    p.add_argument("--no-symmetry", action="store_true",
-                   help="do not average the choice over the yaw of objects of revolution (goblet, wine glass)")
+    p.add_argument("--symmetric", action="store_true",
+                   help="average the choice over the yaw of objects of revolution (goblet, wine glass); "
+                        "measured: wine glass 73 %% / 96 %%, no better than without (docs/robot.md)")
     args = p.parse_args(argv)
     if not 1 <= args.drops <= 100_000:
         p.error(f"--drops must be within [1, 100000], got {args.drops}")
