@@ -181,6 +181,8 @@ def choose_grasp(density, object_pose, *, obj, reach: ReachModel, candidates: in
             or not 1 <= candidates <= 1_000_000:
         raise ValueError(f"candidates must be an int within [1, 1000000], got {candidates!r}")
     pose = as_pose(object_pose, "object_pose")
+    uncertainty = check_uncertainty(uncertainty)      # before any draw or collision test
+    symmetric = check_flag(symmetric, "symmetric")
     table_world = as_pose(table_world, "table_world")
     aligned = density.transformed(pose)
     g = aligned.sample(int(candidates), seed=seed)
@@ -196,14 +198,19 @@ def choose_grasp(density, object_pose, *, obj, reach: ReachModel, candidates: in
     if not ok.any():
         return GraspChoice(np.full(7, np.nan), float("-inf"), len(g), 0, counts)
     idx = np.flatnonzero(ok)
-    if not isinstance(symmetric, (bool, np.bool_)):
-        raise TypeError(f"symmetric must be a bool, got {type(symmetric).__name__}")
     if symmetric:
         score = _yaw_averaged(_smoothed(density, uncertainty), compose_poses(invert_pose(pose)[None, :], g[idx]))
     else:
         score = log_density(_smoothed(aligned, uncertainty), g[idx])
     best = idx[int(np.argmax(score))]
     return GraspChoice(g[best], float(log_density(aligned, g[best][None])[0]), len(g), len(idx), counts)
+
+
+def check_flag(value, name: str) -> bool:
+    """``value`` as a bool, else TypeError naming ``name``."""
+    if not isinstance(value, (bool, np.bool_)):
+        raise TypeError(f"{name} must be a bool, got {type(value).__name__}")
+    return bool(value)
 
 
 def check_uncertainty(uncertainty) -> tuple[float, float] | None:
@@ -238,8 +245,9 @@ def _yaw_averaged(density, grasps_object) -> np.ndarray:
 
 
 def _smoothed(density, uncertainty):
-    """The density whose kernels are widened by the pose-error kernel (:func:`choose_grasp`)."""
-    u = check_uncertainty(uncertainty)
+    """The density whose kernels are widened by the (checked) pose-error kernel ``uncertainty``
+    (:func:`choose_grasp`)."""
+    u = uncertainty
     if u is None or (u[0] == 0 and u[1] == 0):
         return density
     return density.with_bandwidths(
@@ -279,9 +287,7 @@ class RobotScenario:
         self.candidates = candidates
         self.chains = chains
         self.choice_uncertainty = check_uncertainty(choice_uncertainty)
-        if not isinstance(symmetric, (bool, np.bool_)):
-            raise TypeError(f"symmetric must be a bool, got {type(symmetric).__name__}")
-        self.symmetric = bool(symmetric)
+        self.symmetric = check_flag(symmetric, "symmetric")
         self.scene_options = {**SCENE_OPTIONS, **(scene_options or {})}
         self.drop_options = dict(drop_options or {})
         self.simulator_options = dict(simulator_options or {})
