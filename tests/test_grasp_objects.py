@@ -54,7 +54,9 @@ def test_builtin_is_a_10cm_watertight_solid_standing_on_its_base(builtin):
 
 
 def test_convex_parts_are_modest_and_follow_the_surface(builtin):
-    assert 1 <= len(builtin.parts) <= 32
+    # CoACD objects hold at most 32 parts; solids of revolution 16 sectors of a few bands each.
+    revolved = builtin.name in ("goblet", "wine_glass")
+    assert 1 <= len(builtin.parts) <= (160 if revolved else 32)
     lo, hi = builtin.vertices.min(0) - 5e-3, builtin.vertices.max(0) + 5e-3
     for v, f in builtin.parts:
         assert np.all(v >= lo) and np.all(v <= hi)

@@ -10,8 +10,10 @@ walls of 3–5 mm); the mug's handle is a swept tube fused to the body; the teap
 Bézier patch set (``shared/data/teapot``): body, rim and lid are revolved from the patches'
 profile curves with a flat bottom cap, handle and spout are tessellated patches capped at
 their ends, all fused into one watertight solid (manifold3d booleans, a build-time tool only).
-Each object gets ``visual.obj`` (watertight), ``collision.obj`` (CoACD convex parts, one ``o``
-group per part) and ``meta.json``. CoACD is CPU-heavy: objects are decomposed one at a time.
+Each object gets ``visual.obj`` (watertight), ``collision.obj`` (convex parts, one ``o`` group
+per part) and ``meta.json``. The goblet and the wine glass are decomposed by revolution
+(:mod:`graspdens.grasp.revolution`: parts symmetric about the axis, 7 % over the solid's volume);
+the mug and the teapot by CoACD, which is CPU-heavy: objects are decomposed one at a time.
 """
 
 from __future__ import annotations
@@ -30,6 +32,8 @@ import trimesh  # noqa: E402
 
 from graspdens.grasp.hand import hand_mjcf  # noqa: E402
 from graspdens.grasp.objects import COACD_PARAMS, decompose, validate_solid, write_parts  # noqa: E402
+from graspdens.grasp.revolution import (  # noqa: E402
+    ARC_SAMPLES, SECTORS, TOLERANCE, revolved_convex_parts)
 
 TEAPOT = HERE.parent.parent / "shared" / "data" / "teapot" / "newell_teapot.txt"
 SEGMENTS = 64   # facets around the axis of a solid of revolution
@@ -86,8 +90,9 @@ def offset_inward(curve: np.ndarray, t: float) -> np.ndarray:
     return np.vstack([[0.0, axis_z], off[k:]])
 
 
-def stemware(foot_r, foot_t, stem_r, stem_top, bowl, wall) -> trimesh.Trimesh:
-    """Foot + stem + hollow bowl. ``bowl``: outer (r, z) polyline from the axis up to the rim."""
+def stemware_profile(foot_r, foot_t, stem_r, stem_top, bowl, wall) -> np.ndarray:
+    """Closed (r, z) profile of foot + stem + hollow bowl, from the axis back to the axis.
+    ``bowl``: outer (r, z) polyline from the axis up to the rim."""
     bowl = np.asarray(bowl, float)
     inner = offset_inward(bowl, wall)
     # Outer bowl points outside the stem radius only; the stem joins the bowl there.
@@ -100,26 +105,39 @@ def stemware(foot_r, foot_t, stem_r, stem_top, bowl, wall) -> trimesh.Trimesh:
               foot_t + 0.008 * (1 - np.cos(a * np.pi / 2))] for a in fillet[1:]]
     stem = [[stem_r, stem_top]]
     rim = [[bowl[-1, 0] - wall * 0.5, bowl[-1, 1] + wall * 0.3]]
-    prof = np.vstack([foot, flare, stem, ob, rim, inner[::-1]])
-    return revolve(prof)
+    return np.vstack([foot, flare, stem, ob, rim, inner[::-1]])
 
 
-def goblet() -> trimesh.Trimesh:
+def goblet_profile() -> np.ndarray:
     # Deep half-ellipsoid bowl, rim radius 42 mm at z = 100 mm, short stem.
     z0, rb = 0.042, 0.042
     u = np.linspace(0, 1, 40)
     z = z0 + (HEIGHT - 0.0009 - z0) * np.sin(u * np.pi / 2)
     r = rb * np.sqrt(np.clip(1 - ((HEIGHT - z) / (HEIGHT - z0)) ** 2, 0, 1))
-    return stemware(0.034, 0.005, 0.0055, z0 + 0.002, np.stack([r, z], 1), 0.003)
+    return stemware_profile(0.034, 0.005, 0.0055, z0 + 0.002, np.stack([r, z], 1), 0.003)
 
 
-def wine_glass() -> trimesh.Trimesh:
+def wine_glass_profile() -> np.ndarray:
     # Tulip bowl from z = 50 mm: widest (31 mm) near z = 88 mm, closing to 28 mm at the rim.
     z0 = 0.050
     u = np.linspace(0, 1, 44)
     z = z0 + (HEIGHT - 0.0009 - z0) * u
     r = 0.031 * np.sin(np.pi * 0.62 * u) ** 0.7 / np.sin(np.pi * 0.62 * 0.806) ** 0.7
-    return stemware(0.030, 0.004, 0.0040, z0 + 0.001, np.stack([r, z], 1), 0.003)
+    return stemware_profile(0.030, 0.004, 0.0040, z0 + 0.001, np.stack([r, z], 1), 0.003)
+
+
+#: Solids of revolution: their closed (r, z) profiles. Their collision parts come from
+#: :func:`graspdens.grasp.revolution.revolved_convex_parts` (symmetric about the axis, no
+#: bulge), not from CoACD.
+REVOLUTION_PROFILES = {"goblet": goblet_profile, "wine_glass": wine_glass_profile}
+
+
+def goblet() -> trimesh.Trimesh:
+    return revolve(goblet_profile())
+
+
+def wine_glass() -> trimesh.Trimesh:
+    return revolve(wine_glass_profile())
 
 
 def cubic(p0, p1, p2, p3, n):
@@ -284,7 +302,13 @@ def build_object(name: str, out: Path) -> dict:
     mesh = validate_solid(BUILDERS[name](), name)
     out.mkdir(parents=True, exist_ok=True)
     (out / "visual.obj").write_text(_obj_text(mesh))
-    parts = decompose(mesh)
+    if name in REVOLUTION_PROFILES:
+        parts = revolved_convex_parts(REVOLUTION_PROFILES[name]())
+        decomposition = {"method": "revolution", "sectors": SECTORS, "arc_samples": ARC_SAMPLES,
+                         "tolerance_m": TOLERANCE}
+    else:
+        parts = decompose(mesh)
+        decomposition = {"method": "coacd", **COACD_PARAMS}
     write_parts(out / "collision.obj", parts)
     hull_vol = sum(trimesh.Trimesh(v, f).convex_hull.volume for v, f in parts)
     meta = {
@@ -292,7 +316,7 @@ def build_object(name: str, out: Path) -> dict:
         "extents_m": [float(e) for e in mesh.extents], "volume_m3": float(mesh.volume),
         "center_of_mass_m": [float(c) for c in mesh.center_mass],
         "faces": int(len(mesh.faces)), "convex_parts": len(parts),
-        "parts_volume_m3": float(hull_vol), "coacd": COACD_PARAMS,
+        "parts_volume_m3": float(hull_vol), "decomposition": decomposition,
         "build_seconds": round(time.time() - t0, 1),
     }
     (out / "meta.json").write_text(json.dumps(meta, indent=1) + "\n")

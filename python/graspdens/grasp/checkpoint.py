@@ -29,7 +29,8 @@ _CHUNK = re.compile(r"^chunk-(\d{8})-(\d{8})\.npz$")
 def _identity(sim, poses: np.ndarray) -> dict:
     cfg = {k: (repr(v) if k == "geometry" else v) for k, v in sim._config.items()}
     h = hashlib.sha256(np.ascontiguousarray(poses, dtype=np.float64).tobytes()).hexdigest()
-    return {"format": "graspdens.trials/1", "object": sim.object.name, "trials": int(len(poses)),
+    return {"format": "graspdens.trials/1", "object": sim.object.name,
+            "geometry_sha256": sim.object.geometry_sha256, "trials": int(len(poses)),
             "poses_sha256": h, "simulator": json.loads(json.dumps(cfg, default=repr))}
 
 

@@ -78,6 +78,19 @@ class GraspObject:
     def height(self) -> float:
         return float(np.ptp(self.vertices[:, 2]))
 
+    @property
+    def geometry_sha256(self) -> str:
+        """SHA-256 of the collision geometry (the convex parts' vertices), hex.
+
+        Trial checkpoints and learning runs record it, so that a run started on one geometry is
+        never resumed on another (e.g. after an asset's decomposition changed)."""
+        h = hashlib.sha256()
+        for v, _f in self.parts:
+            v = np.ascontiguousarray(v, dtype=np.float64)
+            h.update(np.int64(len(v)).tobytes())
+            h.update(v.tobytes())
+        return h.hexdigest()
+
     def trimesh(self):
         import trimesh
         return trimesh.Trimesh(self.vertices, self.faces, process=False)

@@ -47,7 +47,8 @@ class SimulatorRunner:
     def describe(self) -> dict:
         cfg = {k: (np.asarray(v).tolist() if isinstance(v, np.ndarray) else v)
                for k, v in self.sim._config.items() if k != "geometry"}
-        out = {"kind": "mujoco", "object": self.sim.object.name, **cfg}
+        out = {"kind": "mujoco", "object": self.sim.object.name,
+               "geometry_sha256": self.sim.object.geometry_sha256, **cfg}
         if self.max_approach_tilt is not None:
             out["max_approach_tilt"] = self.max_approach_tilt
         return out
