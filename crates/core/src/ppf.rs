@@ -32,6 +32,13 @@ pub struct PpfParams {
     /// table then also keeps the other sign only where `|n₁ · n₂| < sin(angle_step)`, where noise
     /// may flip the choice): half the table, and half the spurious votes, for the same votes of
     /// the true correspondences. `false`: both signs of every partner (the table twice as large).
+    ///
+    /// With canonical signs `∠(n₁, n₂)` lies in [0, 90°]: its bin is that of the folded angle
+    /// `acos |n₁ · n₂|`, and exactly 90° goes to the last bin below it. Otherwise a model pair
+    /// at exactly 90° (acos 0 = 6.0 steps of 15°: bin 6) could never meet a scene pair, whose
+    /// noisy canonical angle is just below 90° (bin 5), and the other-sign entries of the band
+    /// (angle above 90°) could not either — an object of perpendicular edges or faces (a box)
+    /// lost every perpendicular pair's vote.
     pub canonical_partner_sign: bool,
 }
 
@@ -136,11 +143,19 @@ impl PpfParams {
             return None;
         }
         let q = |a: f64| (a / self.angle_step) as u8;
+        let a3 = if self.canonical_partner_sign {
+            let c = rotation::dot3(n1, n2) / (rotation::norm3(n1) * rotation::norm3(n2));
+            // The last bin that starts below 90° (the tiny margin keeps 90° = 6.0 steps in bin 5).
+            let last = ((0.5 * PI / self.angle_step - 1e-9).ceil() as u8).saturating_sub(1);
+            q(c.abs().min(1.0).acos()).min(last)
+        } else {
+            q(angle(n1, n2))
+        };
         Some(pack(
             (len / self.distance_step) as u16,
             q(angle(n1, &d)),
             q(angle(n2, &d)),
-            q(angle(n1, n2)),
+            a3,
         ))
     }
 }
@@ -389,6 +404,80 @@ mod tests {
             assert!(dt < 0.02 && dr < 0.25, "dt {dt} dr {dr}");
         }
         assert!(votes.iter().all(|&v| v == 0), "the vote resets its counts");
+    }
+
+    /// Edge points of a 12 × 8 × 5 cm box, every 4 mm, with their (axial) edge directions.
+    fn box_edges() -> (Vec<Vec3>, Vec<Vec3>) {
+        let half = [0.06, 0.04, 0.025];
+        let (mut pos, mut dir) = (Vec::new(), Vec::new());
+        for axis in 0..3 {
+            let (u, v) = ((axis + 1) % 3, (axis + 2) % 3);
+            let steps = (2.0 * half[axis] / 0.004) as usize;
+            for (su, sv) in [(-1.0, -1.0), (-1.0, 1.0), (1.0, -1.0), (1.0, 1.0)] {
+                for k in 0..steps {
+                    let mut p = [0.0; 3];
+                    p[axis] = -half[axis] + (k as f64 + 0.5) * 0.004;
+                    p[u] = su * half[u];
+                    p[v] = sv * half[v];
+                    let mut d = [0.0; 3];
+                    d[axis] = 1.0;
+                    pos.push(p);
+                    dir.push(d);
+                }
+            }
+        }
+        (pos, dir)
+    }
+
+    /// Pairs of exactly perpendicular model edges vote with canonical partner signs as with
+    /// both signs: a box's edge model, moved, directions tilted by ≈ 2° and of random sign,
+    /// gives its motion with at least as many votes from a canonical table as from a full one
+    /// (before the folded angle, the canonical table lost every perpendicular pair: about half).
+    #[test]
+    fn perpendicular_pairs_vote_with_canonical_signs() {
+        let (pos, dir) = box_edges();
+        let all: Vec<usize> = (0..pos.len()).collect();
+        let params = PpfParams::for_diameter(0.152);
+        let full = PpfModel::build(
+            &pos,
+            &dir,
+            &all,
+            &all,
+            PpfParams {
+                canonical_partner_sign: false,
+                ..params
+            },
+        );
+        let half = PpfModel::build(&pos, &dir, &all, &all, params);
+        let truth = Pose {
+            t: [0.1, 0.05, 0.5],
+            q: rotation::normalize4(&[0.7, 0.2, -0.4, 0.3]),
+        };
+        let mut rng = Rng::stream(11, 0);
+        let scene: Vec<(Vec3, Vec3)> = pos
+            .iter()
+            .zip(&dir)
+            .map(|(p, d)| {
+                let tilt = [0.035 * rng.normal(), 0.035 * rng.normal(), 0.035 * rng.normal()];
+                let d = rotation::normalize3(&rotation::add3(&rotation::rotate(&truth.q, d), &tilt));
+                (truth.apply(p), rotation::scale3(&d, rng.sign()))
+            })
+            .collect();
+        let (mut votes, mut touched) = (Vec::new(), Vec::new());
+        let (mut n_full, mut n_half) = (0u32, 0u32);
+        for r in (0..scene.len()).step_by(17) {
+            let (a, na) = scene[r];
+            for (table, total) in [(&full, &mut n_full), (&half, &mut n_half)] {
+                let (pose, count) = table.vote(&a, &na, &scene, 1, &mut votes, &mut touched)[0];
+                let dt = rotation::norm3(&rotation::sub3(&pose.t, &truth.t));
+                let dr = rotation::rotation_distance(&pose.q, &truth.q);
+                if dt < 0.01 && dr < 0.2 {
+                    *total += count as u32;
+                }
+            }
+        }
+        assert!(n_full > 0);
+        assert!(n_half as f64 >= 0.9 * n_full as f64, "canonical {n_half} votes, full {n_full}");
     }
 
     /// Points and outward normals on an ellipsoid of semi-axes 8, 4 and 3 cm.
