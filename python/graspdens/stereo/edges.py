@@ -14,6 +14,10 @@ darker to the brighter side (luminance ``0.299 R + 0.587 G + 0.114 B``), so the 
 the same sign in both images of a stereo pair; ``colour_plus`` / ``colour_minus`` are the image
 colours ``side`` pixels beyond the edge along ``+g`` / ``−g`` (bilinear, unsmoothed image).
 The tangent is ``g`` turned by 90°.
+
+:func:`straightened` replaces each pixel's position and tangent by those of the straight line
+fitted to its stretch of edge run: what matching needs on edges near the epipolar direction,
+where a pixel's own tangent and sub-pixel offset are too noisy (:mod:`.reconstruct`).
 """
 from __future__ import annotations
 
@@ -23,7 +27,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import ndimage
 
-__all__ = ["EdgeMap", "detect_edges"]
+__all__ = ["EdgeMap", "detect_edges", "straightened"]
 
 _LUMA = np.array([0.299, 0.587, 0.114])
 
@@ -128,3 +132,50 @@ def detect_edges(image, *, sigma: float = 1.0, low: float = 0.04, high: float = 
     return EdgeMap(position=np.column_stack([pu, pv]), pixel=np.column_stack([u, v]).astype(np.int64),
                    normal=normal, tangent=np.column_stack([-gv, gu]), strength=m0,
                    colour_plus=plus, colour_minus=minus, component=labels[v, u].astype(np.int64))
+
+
+def straightened(edges: EdgeMap, *, radius: float = 8.0, max_turn: float = np.radians(15.0)) -> EdgeMap:
+    """``edges`` with each pixel's ``position`` moved onto, and ``tangent`` / ``normal`` turned
+    along, the total-least-squares line through its neighbours: the pixels of the same edge run
+    (``component``) within ``radius`` pixels whose tangents lie within ``max_turn`` of its own
+    (so that a line does not bend round a corner). With centroid ``c`` and scatter matrix
+    ``M = Σ (p − c)(p − c)ᵀ`` of the neighbours, the line runs through ``c`` along ``M``'s major
+    eigenvector ``t``; the pixel moves to ``c + ((p − c)·t) t``. The normal keeps its dark →
+    bright sign. Pixels with fewer than 3 neighbours (themselves included) are left as they are.
+
+    The line's offset across the edge averages the neighbours' sub-pixel errors (≈ 1/√n of a
+    single pixel's), and its direction is exact for a straight edge — a pixel's own tangent
+    errs by a degree or more, which becomes ``cot θ`` times larger along the row on an edge at
+    ``θ`` from the rows.
+    """
+    from scipy.spatial import cKDTree
+
+    if not (radius > 0 and 0 < max_turn < np.pi / 2):
+        raise ValueError(f"need radius > 0 pixels and max_turn in (0, pi/2); got {radius}, {max_turn}")
+    n = len(edges)
+    if n == 0:
+        return edges
+    p = edges.position
+    pairs = cKDTree(p).query_pairs(float(radius), output_type="ndarray")
+    i = np.concatenate([pairs[:, 0], pairs[:, 1], np.arange(n)])
+    j = np.concatenate([pairs[:, 1], pairs[:, 0], np.arange(n)])
+    same = (edges.component[i] == edges.component[j]) \
+        & (np.abs((edges.tangent[i] * edges.tangent[j]).sum(axis=1)) >= np.cos(max_turn))
+    i, j = i[same], j[same]
+    count = np.bincount(i, minlength=n).astype(np.float64)
+    centre = np.column_stack([np.bincount(i, weights=p[j, k], minlength=n) for k in range(2)]) / count[:, None]
+    q = p[j] - centre[i]
+    sxx = np.bincount(i, weights=q[:, 0] * q[:, 0], minlength=n)
+    syy = np.bincount(i, weights=q[:, 1] * q[:, 1], minlength=n)
+    sxy = np.bincount(i, weights=q[:, 0] * q[:, 1], minlength=n)
+    theta = 0.5 * np.arctan2(2 * sxy, sxx - syy)  # major axis of the 2 × 2 scatter matrix
+    t = np.column_stack([np.cos(theta), np.sin(theta)])
+    # Keep the old tangent's sense, so that the normal (t turned by -90°) keeps its sign.
+    t *= np.where((t * edges.tangent).sum(axis=1) < 0, -1.0, 1.0)[:, None]
+    ok = count >= 3
+    moved = centre + ((p - centre) * t).sum(axis=1)[:, None] * t
+    tangent = np.where(ok[:, None], t, edges.tangent)
+    position = np.where(ok[:, None], moved, p)
+    normal = np.column_stack([tangent[:, 1], -tangent[:, 0]])
+    return EdgeMap(position=position, pixel=edges.pixel, normal=normal, tangent=tangent, strength=edges.strength,
+                   colour_plus=edges.colour_plus, colour_minus=edges.colour_minus, component=edges.component)

@@ -30,7 +30,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .._atomic import atomic_write
-from .edges import EdgeMap, detect_edges
+from .edges import EdgeMap, detect_edges, straightened
 
 __all__ = ["EdgeSegments", "match_edges", "pair_edges", "reconstruct_edges", "write_segments"]
 
@@ -56,31 +56,44 @@ class EdgeSegments:
         return EdgeSegments(seg, self.colours, self.support, self.points @ m[:3, :3].T + m[:3, 3])
 
 
-def _best_matches(a: EdgeMap, b: EdgeMap, sign: float, d_min, d_max, max_angle, min_slant, max_colour,
+def _for_matching(edges: EdgeMap, min_slant: float, min_line_slant: float, line_radius: float):
+    """The positions and tangents matching uses, and how far (pixels) along its tangent each edge
+    pixel may be extended to another row: a pixel's own for edges at least ``min_slant`` from the
+    rows (reach 1.5 px); for shallower ones, down to ``min_line_slant``, those of the straight line
+    through their run (:func:`.edges.straightened`; reach ``line_radius``, the line's extent)."""
+    line = straightened(edges, radius=line_radius)
+    steep = np.abs(edges.tangent[:, 1]) >= np.sin(min_slant)
+    shallow = ~steep & (np.abs(line.tangent[:, 1]) >= np.sin(min_line_slant))
+    position = np.where(steep[:, None], edges.position, line.position)
+    tangent = np.where(steep[:, None], edges.tangent, line.tangent)
+    reach = np.where(steep, 1.5, np.where(shallow, line_radius, np.nan))
+    return position, tangent, reach
+
+
+def _best_matches(a: EdgeMap, a_geo, b: EdgeMap, b_geo, sign: float, d_min, d_max, max_angle, max_colour,
                   uniqueness):
     """For each edge of ``a``, the index into ``b`` of its match (−1 if none) and the sub-pixel
-    position in ``b`` on ``a``'s row. ``sign``: +1 for a = left (disparity u_a − u_b), −1 for
-    a = right."""
-    cos_max, sin_slant = np.cos(max_angle), np.sin(min_slant)
-    ok_a = np.abs(a.tangent[:, 1]) >= sin_slant
-    ok_b = np.abs(b.tangent[:, 1]) >= sin_slant
+    position in ``b`` on ``a``'s row. ``*_geo``: :func:`_for_matching` of each map (pixels with
+    NaN reach are not matched). ``sign``: +1 for a = left (disparity u_a − u_b), −1 for a = right."""
+    cos_max = np.cos(max_angle)
+    (pos_a, tan_a, reach_a), (pos_b, tan_b, reach_b) = a_geo, b_geo
     rows_b: dict[int, NDArray[np.int64]] = {}
-    for idx in np.flatnonzero(ok_b):
+    for idx in np.flatnonzero(np.isfinite(reach_b)):
         rows_b.setdefault(int(b.pixel[idx, 1]), []).append(idx)
     rows_b = {k: np.asarray(v) for k, v in rows_b.items()}
     match = np.full(len(a), -1, dtype=np.int64)
     where = np.full(len(a), np.nan)
-    for i in np.flatnonzero(ok_a):
+    for i in np.flatnonzero(np.isfinite(reach_a)):
         v = int(a.pixel[i, 1])
         cand = [rows_b[r] for r in (v - 1, v, v + 1) if r in rows_b]
         if not cand:
             continue
         c = np.concatenate(cand)
-        row = a.position[i, 1]
-        u_b = b.position[c, 0] + (row - b.position[c, 1]) * b.tangent[c, 0] / b.tangent[c, 1]
-        d = sign * (a.position[i, 0] - u_b)
-        keep = (d >= d_min) & (d <= d_max) & (np.abs(b.tangent[c] @ a.tangent[i]) >= cos_max) \
-            & (np.abs(u_b - b.position[c, 0]) <= 1.5)
+        row = pos_a[i, 1]
+        u_b = pos_b[c, 0] + (row - pos_b[c, 1]) * tan_b[c, 0] / tan_b[c, 1]
+        d = sign * (pos_a[i, 0] - u_b)
+        keep = (d >= d_min) & (d <= d_max) & (np.abs(tan_b[c] @ tan_a[i]) >= cos_max) \
+            & (np.abs(u_b - pos_b[c, 0]) <= reach_b[c])
         if not keep.any():
             continue
         c, u_b, d = c[keep], u_b[keep], d[keep]
@@ -89,7 +102,7 @@ def _best_matches(a: EdgeMap, b: EdgeMap, sign: float, d_min, d_max, max_angle, 
         # Same polarity expected: gradients should agree in sign, not only as axes.
         cost = np.where(b.normal[c] @ a.normal[i] > 0, cost, np.inf)
         # Ties between pixels of one edge run on adjacent rows go to the nearest row.
-        cost = cost + 0.005 * np.abs(b.position[c, 1] - row)
+        cost = cost + 0.005 * np.abs(pos_b[c, 1] - row)
         order = np.argsort(cost)
         best = order[0]
         if not cost[best] <= max_colour:
@@ -104,12 +117,19 @@ def _best_matches(a: EdgeMap, b: EdgeMap, sign: float, d_min, d_max, max_angle, 
 
 def match_edges(left: EdgeMap, right: EdgeMap, *, d_min: float = 1.0, d_max: float = 400.0,
                 max_angle: float = np.radians(20.0), min_slant: float = np.radians(20.0),
+                min_line_slant: float = np.radians(5.0), line_radius: float = 8.0,
                 max_colour: float = 0.25, uniqueness: float = 1.5):
-    """Matches of left edges in the right image (module docstring): ``(left indices (m,),
-    disparities (m,))``, mutual best matches only."""
-    args = (d_min, d_max, max_angle, min_slant, max_colour, uniqueness)
-    lr, u_r = _best_matches(left, right, 1.0, *args)
-    rl, _ = _best_matches(right, left, -1.0, *args)
+    """Matches of left edges in the right image (module docstring), mutual best matches only:
+    ``(left indices (m,), disparities (m,), left positions (m, 2))`` — the positions are the
+    pixels' own, or on their run's line for edges shallower than ``min_slant``."""
+    if not (0 <= min_line_slant <= min_slant < np.pi / 2 and line_radius > 0):
+        raise ValueError(f"need 0 <= min_line_slant <= min_slant < pi/2 and line_radius > 0, got "
+                         f"{min_line_slant}, {min_slant}, {line_radius}")
+    geo_l = _for_matching(left, min_slant, min_line_slant, line_radius)
+    geo_r = _for_matching(right, min_slant, min_line_slant, line_radius)
+    args = (d_min, d_max, max_angle, max_colour, uniqueness)
+    lr, u_r = _best_matches(left, geo_l, right, geo_r, 1.0, *args)
+    rl, _ = _best_matches(right, geo_r, left, geo_l, -1.0, *args)
     i = np.flatnonzero(lr >= 0)
     mutual = rl[lr[i]]
     # The right pixel's own best left match must be this left pixel or a neighbour on its run.
@@ -117,7 +137,8 @@ def match_edges(left: EdgeMap, right: EdgeMap, *, d_min: float = 1.0, d_max: flo
     ok = mutual >= 0
     close[ok] = np.abs(left.position[mutual[ok]] - left.position[i[ok]]).max(axis=1) <= 2.0
     i = i[close]
-    return i, left.position[i, 0] - u_r[i]
+    uv = geo_l[0][i]
+    return i, uv[:, 0] - u_r[i], uv
 
 
 def _dominant(t: NDArray[np.float64], tol: float) -> NDArray[np.bool_]:
@@ -151,9 +172,8 @@ def reconstruct_edges(left_image, right_image, *, focal: float, cx: float, cy: f
         raise ValueError(f"cell must be an int >= 2 pixels and min_support an int >= 3, got {cell}, {min_support}")
     el = detect_edges(left_image, **(edges or {}))
     er = detect_edges(right_image, **(edges or {}))
-    idx, disparity = match_edges(el, er, **(matching or {}))
+    idx, disparity, uv = match_edges(el, er, **(matching or {}))
     z = focal * baseline / disparity
-    uv = el.position[idx]
     pts = np.column_stack([(uv[:, 0] - cx) * z / focal, (uv[:, 1] - cy) * z / focal, z])
 
     key = el.component[idx] * 10_000_000 + (el.pixel[idx, 1] // cell) * 100_000 + el.pixel[idx, 0] // cell
