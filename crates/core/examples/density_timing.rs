@@ -5,8 +5,11 @@
 //!
 //! ```text
 //! cargo run --release -p graspdens-core --example density_timing -- [--rounds 5] [--json] \
-//!     [--part sample]
+//!     [--part sample|eval]
 //! ```
+//!
+//! `--part eval` runs only the one-thread evaluation loops (for `perf record`), `--part sample`
+//! only the draws.
 
 use graspdens_core::rng::Rng;
 use graspdens_core::*;
@@ -79,6 +82,9 @@ fn measure<O: Orientation>(name: &str, rounds: usize, part: &str, out: &mut Vec<
         }
     });
     out.push((format!("{name}_value_at_cpu_us"), 1e6 * cpu / m as f64));
+    if part == "eval" {
+        return;
+    }
     parallel::set_num_threads(2).unwrap();
     let (wall, _) = best(rounds, || {
         std::hint::black_box(d.evaluate(&q, EvalMethod::Tree, true).unwrap());

@@ -47,10 +47,19 @@ pub(crate) struct NarrowColumns {
     origin: Vec3,
     /// x, y, z relative to `origin`, then the four orientation components.
     columns: [Vec<f32>; 7],
+    /// The exact double precision data of each slot as one cache line, for the candidates.
+    rows: Vec<SlotRow>,
     inv_two_sigma2: f32,
     kappa: f32,
     threshold: f32,
 }
+
+/// One slot's exact data `[x, y, z, o₀, o₁, o₂, o₃, w]` (orientation's fourth component zero on
+/// S², padding: NaN position, zero weight) in one 64-byte cache line: a candidate's exact term
+/// reads one line instead of one per double column (eight, scattered).
+#[derive(Debug, Clone, Copy)]
+#[repr(C, align(64))]
+pub(crate) struct SlotRow([f64; 8]);
 
 /// The pre-test's margin `m` (see the module documentation) for a kernel and a grid.
 pub(crate) fn margin<O: Orientation>(k: &Kernel<O>, grid: &CellGrid) -> f64 {
@@ -75,6 +84,7 @@ impl NarrowColumns {
         k: &Kernel<O>,
         grid: &CellGrid,
         columns: &[Vec<f64>],
+        weights: &[f64],
     ) -> Option<NarrowColumns> {
         let m = margin(k, grid);
         if !(m <= MAX_MARGIN) || grid.lanes() % LANES != 0 {
@@ -86,9 +96,16 @@ impl NarrowColumns {
             let shift = if c < 3 { origin[c] } else { 0.0 };
             columns[c].iter().map(|&v| (v - shift) as f32).collect()
         };
+        let rows = (0..weights.len())
+            .map(|i| SlotRow([0, 1, 2, 3, 4, 5, 6, 7].map(|c| match c {
+                7 => weights[i],
+                c => columns[c][i],
+            })))
+            .collect();
         Some(NarrowColumns {
             origin,
             columns: [0, 1, 2, 3, 4, 5, 6].map(narrow),
+            rows,
             inv_two_sigma2: (0.5 / (k.sigma_t * k.sigma_t)) as f32,
             kappa: k.kappa as f32,
             // Rounded to f32 within the doubled margin's slack (7uT ≥ the rounding of T + m).
@@ -104,23 +121,16 @@ pub(crate) struct Columns<'a> {
     pub weights: &'a [f64],
 }
 
-/// The exact term of slot `i`: `wᵢ K̃` when its exponent is kept by truncation, else 0 — the
+/// The exact term `wᵢ K̃` of a slot when its exponent is kept by truncation, else `None` — the
 /// same IEEE operations as the all-double loop, so the two agree bit for bit.
 #[inline(always)]
-pub(crate) fn exact_term<O: Orientation>(
-    cols: &Columns,
-    k: &Kernel<O>,
-    p: &Vec3,
-    ob: &[f64; 4],
-    i: usize,
-) -> Option<f64> {
-    let [xs, ys, zs] = cols.xyz;
-    let [o0, o1, o2, o3] = cols.orientation;
-    let d2 = (xs[i] - p[0]).powi(2) + (ys[i] - p[1]).powi(2) + (zs[i] - p[2]).powi(2);
-    let dot = o0[i] * ob[0] + o1[i] * ob[1] + o2[i] * ob[2] + o3[i] * ob[3];
+fn exact_term<O: Orientation>(row: &SlotRow, k: &Kernel<O>, p: &Vec3, ob: &[f64; 4]) -> Option<f64> {
+    let [x, y, z, o0, o1, o2, o3, w] = row.0;
+    let d2 = (x - p[0]).powi(2) + (y - p[1]).powi(2) + (z - p[2]).powi(2);
+    let dot = o0 * ob[0] + o1 * ob[1] + o2 * ob[2] + o3 * ob[3];
     let a = dot.abs().min(1.0);
     let e = k.gaussian_exponent(d2, a);
-    (e >= k.min_exponent()).then(|| cols.weights[i] * k.truncated_gaussian_from_exponent(e, a))
+    (e >= k.min_exponent()).then(|| w * k.truncated_gaussian_from_exponent(e, a))
 }
 
 /// The truncated sum with the single-precision pre-test: every grid range rounded outwards to
@@ -131,7 +141,6 @@ pub(crate) fn exact_term<O: Orientation>(
 #[inline(always)]
 pub(crate) fn gaussian_prefiltered<O: Orientation>(
     grid: &CellGrid,
-    cols: &Columns,
     narrow: &NarrowColumns,
     k: &Kernel<O>,
     p: &Vec3,
@@ -176,10 +185,87 @@ pub(crate) fn gaussian_prefiltered<O: Orientation>(
                 n += (ej >= threshold) as usize;
             }
             for &j in &picked[..n] {
-                if let Some(t) = exact_term(cols, k, p, ob, block + j as usize) {
+                if let Some(t) = exact_term(&narrow.rows[block + j as usize], k, p, ob) {
                     sum += t;
                 }
             }
+        }
+    }
+    sum
+}
+
+/// [`gaussian_prefiltered`] written with AVX2 intrinsics: the same `f32` operations in the same
+/// order, one vector of [`LANES`] slots at a time, and the lanes kept by the pre-test as a bit
+/// mask (`vcmpps` + `vmovmskps`) instead of the portable loop's exponent block and its scalar
+/// compaction — the compiler does not turn the comparisons into a mask by itself, and that
+/// compaction loop (64 scalar steps per block with a candidate) was a third of a query's time.
+/// Candidates are visited in slot order, so the sum is bit for bit the portable one.
+///
+/// # Safety
+/// The processor must support AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+pub(crate) unsafe fn gaussian_prefiltered_avx2<O: Orientation>(
+    grid: &CellGrid,
+    narrow: &NarrowColumns,
+    k: &Kernel<O>,
+    p: &Vec3,
+    ob: &[f64; 4],
+    radius: f64,
+) -> f64 {
+    use std::arch::x86_64::*;
+    let o = &narrow.origin;
+    let splat = |v: f32| _mm256_set1_ps(v);
+    let pn = [0, 1, 2].map(|i| splat((p[i] - o[i]) as f32));
+    let on = ob.map(|v| splat(v as f32));
+    let (inv, kappa, threshold) = (
+        splat(narrow.inv_two_sigma2),
+        splat(narrow.kappa),
+        splat(narrow.threshold),
+    );
+    let (one, zero, sign_bit) = (splat(1.0), splat(0.0), splat(-0.0));
+    let c = &narrow.columns;
+    let slots = c[0].len();
+    let mut sum = 0.0;
+    for (start, end) in grid.ranges_near(p, radius) {
+        let start = start & !(LANES - 1);
+        let end = end.div_ceil(LANES) * LANES;
+        // Columns are padded to whole vectors (`CellGrid::build`) and all have `slots` entries,
+        // so every load below is in bounds.
+        assert!(end <= slots);
+        let mut at = start;
+        while at < end {
+            // SAFETY: at + LANES <= end <= slots, the length of every column.
+            let load = |col: &Vec<f32>| unsafe { _mm256_loadu_ps(col.as_ptr().add(at)) };
+            let dx = _mm256_sub_ps(load(&c[0]), pn[0]);
+            let dy = _mm256_sub_ps(load(&c[1]), pn[1]);
+            let dz = _mm256_sub_ps(load(&c[2]), pn[2]);
+            let d2 = _mm256_add_ps(
+                _mm256_add_ps(_mm256_mul_ps(dx, dx), _mm256_mul_ps(dy, dy)),
+                _mm256_mul_ps(dz, dz),
+            );
+            let dot = _mm256_add_ps(
+                _mm256_add_ps(
+                    _mm256_add_ps(_mm256_mul_ps(load(&c[3]), on[0]), _mm256_mul_ps(load(&c[4]), on[1])),
+                    _mm256_mul_ps(load(&c[5]), on[2]),
+                ),
+                _mm256_mul_ps(load(&c[6]), on[3]),
+            );
+            let a = _mm256_min_ps(_mm256_andnot_ps(sign_bit, dot), one);
+            let e = _mm256_sub_ps(
+                _mm256_mul_ps(_mm256_sub_ps(zero, d2), inv),
+                _mm256_mul_ps(kappa, _mm256_sub_ps(one, a)),
+            );
+            // Ordered comparison: the NaN positions of padding slots never pass.
+            let mut mask = _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_GE_OQ>(e, threshold)) as u32;
+            while mask != 0 {
+                let j = mask.trailing_zeros() as usize;
+                mask &= mask - 1;
+                if let Some(t) = exact_term(&narrow.rows[at + j], k, p, ob) {
+                    sum += t;
+                }
+            }
+            at += LANES;
         }
     }
     sum

@@ -67,7 +67,7 @@ impl SlotColumns {
             weights.push(w);
         }
         let narrow = match k.kind {
-            crate::kernel::KernelKind::Gaussian => NarrowColumns::new(k, grid, &columns),
+            crate::kernel::KernelKind::Gaussian => NarrowColumns::new(k, grid, &columns, &weights),
             crate::kernel::KernelKind::Nuklei => None,
         };
         SlotColumns {
@@ -124,7 +124,21 @@ fn gaussian_avx2<O: Orientation>(
     p: &Vec3,
     ob: &[f64; 4],
 ) -> f64 {
+    if let Some(narrow) = narrow {
+        let radius = search_radius(k);
+        // SAFETY: this function runs only where AVX2 was detected.
+        return unsafe {
+            crate::narrow_filter::gaussian_prefiltered_avx2(grid, narrow, k, p, ob, radius)
+        };
+    }
     gaussian_portable(grid, cols, narrow, k, p, ob)
+}
+
+/// Slightly wider than the ball so that rounding in the grid's arithmetic never drops a term
+/// the exact exponent test would keep; that test alone decides.
+#[inline(always)]
+fn search_radius<O: Orientation>(k: &Kernel<O>) -> f64 {
+    k.support_radius() * (1.0 + 1e-9)
 }
 
 #[inline(always)]
@@ -136,11 +150,9 @@ fn gaussian_portable<O: Orientation>(
     p: &Vec3,
     ob: &[f64; 4],
 ) -> f64 {
-    // Slightly wider than the ball so that rounding in the grid's arithmetic never drops a term
-    // the exact exponent test would keep; that test alone decides.
-    let radius = k.support_radius() * (1.0 + 1e-9);
+    let radius = search_radius(k);
     if let Some(narrow) = narrow {
-        return gaussian_prefiltered(grid, cols, narrow, k, p, ob, radius);
+        return gaussian_prefiltered(grid, narrow, k, p, ob, radius);
     }
     let min_e = k.min_exponent();
     let [xs, ys, zs] = cols.xyz;
