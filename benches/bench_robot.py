@@ -23,6 +23,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
 import graspdens as gd
 from graspdens.conventions import matrix_from_quat
@@ -77,9 +78,12 @@ def run_object(obj, density, args) -> dict:
     rows = {}
     for given in (True, False):
         ok, rej, secs, perr, rerr, aerr, upright, feasible = [], {}, [], [], [], [], [], []
-        for s in range(args.drops):
+        bar = tqdm(range(args.drops), desc=f"{obj} {'true pose' if given else 'estimated'}",
+                   unit="drop", file=sys.stderr, disable=args.verbose, mininterval=5.0)
+        for s in bar:
             a = robot.attempt(density, args.seed + s, pose_given=given)
             ok.append(a.success)
+            bar.set_postfix(success=f"{np.mean(ok):.0%}", refresh=False)
             for k, v in a.rejections.items():
                 rej[k] = rej.get(k, 0) + v
             secs.append(a.seconds["total"])
