@@ -5,7 +5,7 @@
 //!
 //! ```text
 //! cargo run --release -p graspdens-core --example density_timing -- [--rounds 5] [--json] \
-//!     [--part sample|eval]
+//!     [--part sample|eval] [--space se3|r3s2]
 //! ```
 //!
 //! `--part eval` runs only the one-thread evaluation loops (for `perf record`), `--part sample`
@@ -137,8 +137,18 @@ fn main() {
         .map(String::as_str)
         .unwrap_or("all");
     let mut out = Vec::new();
-    measure::<Quaternion>("se3", rounds, part, &mut out);
-    measure::<Direction>("r3s2", rounds, part, &mut out);
+    let space = args
+        .iter()
+        .position(|a| a == "--space")
+        .and_then(|i| args.get(i + 1))
+        .map(String::as_str)
+        .unwrap_or("both");
+    if space != "r3s2" {
+        measure::<Quaternion>("se3", rounds, part, &mut out);
+    }
+    if space != "se3" {
+        measure::<Direction>("r3s2", rounds, part, &mut out);
+    }
     if args.iter().any(|a| a == "--json") {
         let body: Vec<String> = out.iter().map(|(k, v)| format!("\"{k}\": {v:e}")).collect();
         println!("{{{}}}", body.join(", "));

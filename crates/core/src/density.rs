@@ -708,15 +708,13 @@ fn morton_order<T>(queries: &[(Vec3, T)]) -> Vec<u32> {
             hi[k] = hi[k].max(p[k]);
         }
     }
-    let scale: Vec<f64> = (0..3)
-        .map(|k| {
-            if hi[k] > lo[k] {
-                2_097_151.0 / (hi[k] - lo[k])
-            } else {
-                0.0
-            }
-        })
-        .collect();
+    let scale = [0, 1, 2].map(|k| {
+        if hi[k] > lo[k] {
+            2_097_151.0 / (hi[k] - lo[k])
+        } else {
+            0.0
+        }
+    });
     let spread = |v: u64| -> u64 {
         // Interleave the 21 low bits of v with two zero bits between each.
         let mut x = v & 0x1F_FFFF;
@@ -730,7 +728,7 @@ fn morton_order<T>(queries: &[(Vec3, T)]) -> Vec<u32> {
         .iter()
         .enumerate()
         .map(|(i, (p, _))| {
-            let c: Vec<u64> = (0..3).map(|k| ((p[k] - lo[k]) * scale[k]) as u64).collect();
+            let c = [0, 1, 2].map(|k| ((p[k] - lo[k]) * scale[k]) as u64);
             (
                 spread(c[0]) | spread(c[1]) << 1 | spread(c[2]) << 2,
                 i as u32,

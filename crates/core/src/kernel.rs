@@ -19,8 +19,11 @@
 //! set to zero where its exponent `−d²/(2σ_t²) − κ(1−a)` is below `−c²/2`, `c` the cutoff in
 //! bandwidths; that zeroes every particle farther than `cσ_t` and those whose orientation is too
 //! far. Each dropped kernel is below `2e^{−c²/2}` and weights sum to one, so the unnormalised
-//! density is under-estimated by at most `2e^{−c²/2}` of a kernel's peak value, times the
-//! normalising constant for normalised values: [`Kernel::truncation_bound`].
+//! density is under-estimated by at most `2e^{−c²/2}` of a kernel's peak value. The kept terms'
+//! exponentials come from [`exp_kept`] (vectorisable, relative error below
+//! [`EXP_REL_ERROR`] = 1e-15), which adds at most `2·10⁻¹⁵` (the unnormalised density is below
+//! the peak `1 + e^{−2κ}`) in either direction. Times the normalising constant for normalised
+//! values: [`Kernel::truncation_bound`].
 //!
 //! The absolute bound says little where the density is small, since there many dropped tails add
 //! up against a small value. Measured relative error `(exact − tree)/exact`, worst over 80 000
@@ -38,6 +41,9 @@
 //! The cost of a query grows with the ball of radius `cσ_t` it scans (≈ c³). The Nuklei kernel
 //! has compact positional support `2σ_t` and is evaluated exactly.
 
+mod exp;
+
+pub use exp::{exp_kept, EXP_MIN, EXP_REL_ERROR};
 use crate::manifold::{Orientation, Wood};
 use crate::special::nuklei_fast_exp_neg;
 use std::f64::consts::PI;
@@ -156,7 +162,9 @@ impl<O: Orientation> Kernel<O> {
     /// multiply by `exp(ln_normalizer)` for normalised values.
     pub fn truncation_bound(&self) -> f64 {
         match self.kind {
-            KernelKind::Gaussian => 2.0 * self.min_exponent.exp(),
+            // Dropped terms, plus the kept terms' exponential: relative error EXP_REL_ERROR on
+            // an unnormalised value at most the peak 1 + e^{−2κ} ≤ 2.
+            KernelKind::Gaussian => 2.0 * self.min_exponent.exp() + 2.0 * EXP_REL_ERROR,
             KernelKind::Nuklei => 0.0,
         }
     }
@@ -190,14 +198,25 @@ impl<O: Orientation> Kernel<O> {
     }
 
     /// Gaussian only, truncated: the near lobe `e^e` plus the antipodal lobe `e^{e − 2κa}` only
-    /// when its own exponent is kept too (`≥ −c²/2`). At the bandwidths of grasp densities the
-    /// antipodal lobe almost always falls below the cutoff, so this saves the second exponential;
-    /// a dropped lobe is below `e^{−c²/2}`, so [`Kernel::truncation_bound`] still holds.
+    /// when its own exponent is kept too (`≥ −c²/2`), both by [`exp_kept`] (relative error
+    /// below [`EXP_REL_ERROR`]). A dropped lobe is below `e^{−c²/2}`, so
+    /// [`Kernel::truncation_bound`] holds.
     #[inline(always)]
     pub fn truncated_gaussian_from_exponent(&self, e: f64, a: f64) -> f64 {
+        exp_kept(e) + exp_kept(self.far_exponent(e, a))
+    }
+
+    /// Gaussian only, truncated: the antipodal lobe's exponent `e − 2κa` for a kept near-lobe
+    /// exponent `e`, or `−∞` when truncation drops it (almost always at the bandwidths of grasp
+    /// densities; [`exp_kept`] then gives 0). Branch-free.
+    #[inline(always)]
+    pub fn far_exponent(&self, e: f64, a: f64) -> f64 {
         let far = e - 2.0 * self.kappa * a;
-        let far_lobe = if far >= self.min_exponent { far.exp() } else { 0.0 };
-        e.exp() + far_lobe
+        if far >= self.min_exponent {
+            far
+        } else {
+            f64::NEG_INFINITY
+        }
     }
 
     /// Smallest exponent the truncated Gaussian kernel keeps, `−c²/2`.

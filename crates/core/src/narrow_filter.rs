@@ -28,11 +28,10 @@ use crate::cell_grid::CellGrid;
 use crate::kernel::Kernel;
 use crate::manifold::Orientation;
 use crate::rotation::Vec3;
+use crate::truncated_sum::KeptTerms;
 
 /// Particles per vector step (8 f32 lanes of AVX2; two SSE vectors on baseline x86-64).
 pub(crate) const LANES: usize = 8;
-/// Particles per pass (a multiple of [`LANES`]): the block's exponents stay in L1.
-const BLOCK: usize = 64;
 
 /// Largest margin (in exponent units) at which the pre-test is worth running: it then keeps the
 /// terms within `e⁻¹` of the cutoff, still a handful.
@@ -45,14 +44,21 @@ const U32: f64 = 1.0 / (1u64 << 24) as f64;
 #[derive(Debug, Clone)]
 pub(crate) struct NarrowColumns {
     origin: Vec3,
-    /// x, y, z relative to `origin`, then the four orientation components.
-    columns: [Vec<f32>; 7],
+    /// Slot `s` is lane `s % LANES` of group `s / LANES`.
+    groups: Vec<LaneGroup>,
     /// The exact double precision data of each slot as one cache line, for the candidates.
     rows: Vec<SlotRow>,
     inv_two_sigma2: f32,
     kappa: f32,
     threshold: f32,
 }
+
+/// [`LANES`] consecutive slots in single precision, one vector per quantity: x, y, z relative
+/// to the grid's centre, then the four orientation components (224 contiguous bytes, so a
+/// range of slots is one memory stream, and one base pointer serves all seven loads).
+#[derive(Debug, Clone, Copy)]
+#[repr(C, align(32))]
+pub(crate) struct LaneGroup([[f32; LANES]; 7]);
 
 /// One slot's exact data `[x, y, z, o₀, o₁, o₂, o₃, w]` (orientation's fourth component zero on
 /// S², padding: NaN position, zero weight) in one 64-byte cache line: a candidate's exact term
@@ -92,10 +98,16 @@ impl NarrowColumns {
         }
         let (lo, hi) = grid.bounds();
         let origin = [0, 1, 2].map(|i| 0.5 * (lo[i] + hi[i]));
-        let narrow = |c: usize| -> Vec<f32> {
+        let narrow = |c: usize, slot: usize| -> f32 {
             let shift = if c < 3 { origin[c] } else { 0.0 };
-            columns[c].iter().map(|&v| (v - shift) as f32).collect()
+            (columns[c][slot] - shift) as f32
         };
+        // Whole groups: every column is padded to a multiple of LANES (checked above).
+        let groups = (0..weights.len() / LANES)
+            .map(|g| LaneGroup([0, 1, 2, 3, 4, 5, 6].map(|c| {
+                [0, 1, 2, 3, 4, 5, 6, 7].map(|l| narrow(c, g * LANES + l))
+            })))
+            .collect();
         let rows = (0..weights.len())
             .map(|i| SlotRow([0, 1, 2, 3, 4, 5, 6, 7].map(|c| match c {
                 7 => weights[i],
@@ -104,7 +116,7 @@ impl NarrowColumns {
             .collect();
         Some(NarrowColumns {
             origin,
-            columns: [0, 1, 2, 3, 4, 5, 6].map(narrow),
+            groups,
             rows,
             inv_two_sigma2: (0.5 / (k.sigma_t * k.sigma_t)) as f32,
             kappa: k.kappa as f32,
@@ -121,16 +133,21 @@ pub(crate) struct Columns<'a> {
     pub weights: &'a [f64],
 }
 
-/// The exact term `wᵢ K̃` of a slot when its exponent is kept by truncation, else `None` — the
-/// same IEEE operations as the all-double loop, so the two agree bit for bit.
+/// Queue a slot's exact term `wᵢ K̃` if its exponent is kept by truncation — the same IEEE
+/// operations as the all-double loop, so the two agree bit for bit.
 #[inline(always)]
-fn exact_term<O: Orientation>(row: &SlotRow, k: &Kernel<O>, p: &Vec3, ob: &[f64; 4]) -> Option<f64> {
+fn push_exact<O: Orientation>(
+    row: &SlotRow,
+    k: &Kernel<O>,
+    p: &Vec3,
+    ob: &[f64; 4],
+    kept: &mut KeptTerms,
+) {
     let [x, y, z, o0, o1, o2, o3, w] = row.0;
     let d2 = (x - p[0]).powi(2) + (y - p[1]).powi(2) + (z - p[2]).powi(2);
     let dot = o0 * ob[0] + o1 * ob[1] + o2 * ob[2] + o3 * ob[3];
     let a = dot.abs().min(1.0);
-    let e = k.gaussian_exponent(d2, a);
-    (e >= k.min_exponent()).then(|| w * k.truncated_gaussian_from_exponent(e, a))
+    kept.push_if_kept(k, k.gaussian_exponent(d2, a), a, w);
 }
 
 /// The truncated sum with the single-precision pre-test: every grid range rounded outwards to
@@ -150,61 +167,70 @@ pub(crate) fn gaussian_prefiltered<O: Orientation>(
     let o = &narrow.origin;
     let pn = [0, 1, 2].map(|i| (p[i] - o[i]) as f32);
     let on = ob.map(|v| v as f32);
-    let [xs, ys, zs, q0, q1, q2, q3] = &narrow.columns;
     let (inv, kappa, threshold) = (narrow.inv_two_sigma2, narrow.kappa, narrow.threshold);
-    let mut sum = 0.0;
-    let mut e = [0.0f32; BLOCK];
-    let mut picked = [0u8; BLOCK];
+    let mut kept = KeptTerms::new();
     for (start, end) in grid.ranges_near(p, radius) {
-        let start = start & !(LANES - 1);
-        let end = end.div_ceil(LANES) * LANES;
-        for block in (start..end).step_by(BLOCK) {
-            // A whole number of vectors: the vectorised loop has no scalar remainder to run.
-            let len = (end - block).min(BLOCK);
-            let r = block..block + len;
-            let (x, y, z) = (&xs[r.clone()], &ys[r.clone()], &zs[r.clone()]);
-            let (a0, a1, a2, a3) = (&q0[r.clone()], &q1[r.clone()], &q2[r.clone()], &q3[r]);
-            let e = &mut e[..len];
-            let mut candidates = 0u32;
-            for j in 0..len {
+        for group in start / LANES..end.div_ceil(LANES) {
+            let [x, y, z, a0, a1, a2, a3] = &narrow.groups[group].0;
+            // Per lane, no branch: the compiler vectorises the group (two SSE vectors).
+            let mut e = [0.0f32; LANES];
+            for j in 0..LANES {
                 let (dx, dy, dz) = (x[j] - pn[0], y[j] - pn[1], z[j] - pn[2]);
                 let d2 = dx * dx + dy * dy + dz * dz;
                 let dot = a0[j] * on[0] + a1[j] * on[1] + a2[j] * on[2] + a3[j] * on[3];
                 let a = dot.abs().min(1.0);
                 e[j] = -d2 * inv - kappa * (1.0 - a);
-                candidates += (e[j] >= threshold) as u32;
             }
-            if candidates == 0 {
+            if e.iter().all(|&ej| !(ej >= threshold)) {
                 continue;
             }
-            // Branch-free compaction of the candidates' slots: on R³×S² a third of the
-            // particles in the ball may be candidates, too many for a predictable branch.
-            let mut n = 0;
             for (j, &ej) in e.iter().enumerate() {
-                picked[n] = j as u8;
-                n += (ej >= threshold) as usize;
-            }
-            for &j in &picked[..n] {
-                if let Some(t) = exact_term(&narrow.rows[block + j as usize], k, p, ob) {
-                    sum += t;
+                if ej >= threshold {
+                    push_exact(&narrow.rows[group * LANES + j], k, p, ob, &mut kept);
                 }
             }
         }
     }
-    sum
+    kept.finish()
 }
 
+/// Candidate slots gathered before their exact terms are computed (plus one vector of room).
+#[cfg(target_arch = "x86_64")]
+const CANDIDATE_BATCH: usize = 64;
+
+/// `LEFT_PACK[m]`: the lanes set in the 8-bit mask `m`, in increasing order, then zeros — the
+/// shuffle that moves a vector's selected lanes to its front.
+#[cfg(target_arch = "x86_64")]
+const LEFT_PACK: [[u8; LANES]; 256] = {
+    let mut table = [[0u8; LANES]; 256];
+    let mut m = 0;
+    while m < 256 {
+        let (mut lane, mut n) = (0, 0);
+        while lane < LANES {
+            if m & (1 << lane) != 0 {
+                table[m][n] = lane as u8;
+                n += 1;
+            }
+            lane += 1;
+        }
+        m += 1;
+    }
+    table
+};
+
 /// [`gaussian_prefiltered`] written with AVX2 intrinsics: the same `f32` operations in the same
-/// order, one vector of [`LANES`] slots at a time, and the lanes kept by the pre-test as a bit
-/// mask (`vcmpps` + `vmovmskps`) instead of the portable loop's exponent block and its scalar
-/// compaction — the compiler does not turn the comparisons into a mask by itself, and that
-/// compaction loop (64 scalar steps per block with a candidate) was a third of a query's time.
-/// Candidates are visited in slot order, so the sum is bit for bit the portable one.
+/// order, one vector of [`LANES`] slots at a time. The lanes kept by the pre-test become a bit
+/// mask (`vcmpps` + `vmovmskps`), and their slot numbers are packed to the front of a vector
+/// (`vpermd` with [`LEFT_PACK`]) and appended to a candidate list — no branch per vector,
+/// where the portable loop's scalar compaction (64 steps per block with a candidate) was a
+/// third of a query's time and walking the mask bit by bit mispredicts on R³×S² (a candidate
+/// in a third of the vectors). The candidates' exact terms follow in slot order, so the sum is
+/// bit for bit the portable one.
 ///
 /// # Safety
 /// The processor must support AVX2.
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
+#[target_feature(enable = "avx2,popcnt")]
 pub(crate) unsafe fn gaussian_prefiltered_avx2<O: Orientation>(
     grid: &CellGrid,
     narrow: &NarrowColumns,
@@ -224,32 +250,43 @@ pub(crate) unsafe fn gaussian_prefiltered_avx2<O: Orientation>(
         splat(narrow.threshold),
     );
     let (one, zero, sign_bit) = (splat(1.0), splat(0.0), splat(-0.0));
-    let c = &narrow.columns;
-    let slots = c[0].len();
-    let mut sum = 0.0;
+    let groups = &narrow.groups;
+    let mut kept = KeptTerms::new();
+    let mut candidates = [0u32; CANDIDATE_BATCH + LANES];
+    let mut n = 0;
+    let drain = |candidates: &[u32], kept: &mut KeptTerms| {
+        for &slot in candidates {
+            push_exact(&narrow.rows[slot as usize], k, p, ob, kept);
+        }
+    };
     for (start, end) in grid.ranges_near(p, radius) {
-        let start = start & !(LANES - 1);
-        let end = end.div_ceil(LANES) * LANES;
-        // Columns are padded to whole vectors (`CellGrid::build`) and all have `slots` entries,
-        // so every load below is in bounds.
-        assert!(end <= slots);
-        let mut at = start;
-        while at < end {
-            // SAFETY: at + LANES <= end <= slots, the length of every column.
-            let load = |col: &Vec<f32>| unsafe { _mm256_loadu_ps(col.as_ptr().add(at)) };
-            let dx = _mm256_sub_ps(load(&c[0]), pn[0]);
-            let dy = _mm256_sub_ps(load(&c[1]), pn[1]);
-            let dz = _mm256_sub_ps(load(&c[2]), pn[2]);
+        let (first, last) = (start / LANES, end.div_ceil(LANES));
+        // Columns are padded to whole groups (`CellGrid::build`), so this holds; it makes every
+        // load below in bounds.
+        assert!(last <= groups.len());
+        // Slot numbers of the current group's lanes. They are below u32::MAX (`CellGrid`), so
+        // 32-bit lanes hold them (the adds wrap like u32 arithmetic).
+        let mut slot_numbers = _mm256_add_epi32(
+            _mm256_set1_epi32((first * LANES) as u32 as i32),
+            _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7),
+        );
+        for group in first..last {
+            // SAFETY: group < last <= groups.len(); each quantity is 32-byte aligned.
+            let base = unsafe { groups.as_ptr().add(group) }.cast::<f32>();
+            let load = |q: usize| unsafe { _mm256_load_ps(base.add(q * LANES)) };
+            let dx = _mm256_sub_ps(load(0), pn[0]);
+            let dy = _mm256_sub_ps(load(1), pn[1]);
+            let dz = _mm256_sub_ps(load(2), pn[2]);
             let d2 = _mm256_add_ps(
                 _mm256_add_ps(_mm256_mul_ps(dx, dx), _mm256_mul_ps(dy, dy)),
                 _mm256_mul_ps(dz, dz),
             );
             let dot = _mm256_add_ps(
                 _mm256_add_ps(
-                    _mm256_add_ps(_mm256_mul_ps(load(&c[3]), on[0]), _mm256_mul_ps(load(&c[4]), on[1])),
-                    _mm256_mul_ps(load(&c[5]), on[2]),
+                    _mm256_add_ps(_mm256_mul_ps(load(3), on[0]), _mm256_mul_ps(load(4), on[1])),
+                    _mm256_mul_ps(load(5), on[2]),
                 ),
-                _mm256_mul_ps(load(&c[6]), on[3]),
+                _mm256_mul_ps(load(6), on[3]),
             );
             let a = _mm256_min_ps(_mm256_andnot_ps(sign_bit, dot), one);
             let e = _mm256_sub_ps(
@@ -257,16 +294,19 @@ pub(crate) unsafe fn gaussian_prefiltered_avx2<O: Orientation>(
                 _mm256_mul_ps(kappa, _mm256_sub_ps(one, a)),
             );
             // Ordered comparison: the NaN positions of padding slots never pass.
-            let mut mask = _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_GE_OQ>(e, threshold)) as u32;
-            while mask != 0 {
-                let j = mask.trailing_zeros() as usize;
-                mask &= mask - 1;
-                if let Some(t) = exact_term(&narrow.rows[at + j], k, p, ob) {
-                    sum += t;
-                }
+            let mask = _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_GE_OQ>(e, threshold)) as usize;
+            let shuffle = _mm256_cvtepu8_epi32(_mm_loadl_epi64(LEFT_PACK[mask].as_ptr().cast()));
+            let packed = _mm256_permutevar8x32_epi32(slot_numbers, shuffle);
+            // SAFETY: n <= CANDIDATE_BATCH, and the array has LANES more entries.
+            unsafe { _mm256_storeu_si256(candidates.as_mut_ptr().add(n).cast(), packed) };
+            n += mask.count_ones() as usize;
+            if n > CANDIDATE_BATCH {
+                drain(&candidates[..n], &mut kept);
+                n = 0;
             }
-            at += LANES;
+            slot_numbers = _mm256_add_epi32(slot_numbers, _mm256_set1_epi32(LANES as i32));
         }
     }
-    sum
+    drain(&candidates[..n], &mut kept);
+    kept.finish()
 }

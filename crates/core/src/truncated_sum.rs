@@ -25,7 +25,7 @@
 //! and the query — never on the thread that computes it, nor on the vector width.
 
 use crate::cell_grid::CellGrid;
-use crate::kernel::Kernel;
+use crate::kernel::{exp_kept, Kernel};
 use crate::manifold::Orientation;
 pub(crate) use crate::narrow_filter::{Columns, NarrowColumns, LANES};
 use crate::narrow_filter::gaussian_prefiltered;
@@ -33,6 +33,75 @@ use crate::rotation::Vec3;
 
 /// Points per pass: the block's squared distances stay in registers / L1.
 const BLOCK: usize = 64;
+
+/// Kept terms queued before their exponentials are taken together.
+const KEPT_BATCH: usize = 32;
+
+/// The kept terms of one query, `wᵢ (e^{nearᵢ} + e^{farᵢ})`, queued in slot order and added to
+/// the sum in that order, their exponentials taken by a loop over the whole queue that the
+/// compiler vectorises ([`exp_kept`] is branch-free: 4 lanes with AVX2) — where one call of
+/// the system `exp` per term cost a call, a table look-up and a dependent chain each (a tenth
+/// of an SE(3) query, more on R³×S², which keeps ≈ 10× more terms).
+pub(crate) struct KeptTerms {
+    near: [f64; KEPT_BATCH],
+    far: [f64; KEPT_BATCH],
+    weight: [f64; KEPT_BATCH],
+    len: usize,
+    sum: f64,
+}
+
+impl KeptTerms {
+    #[inline(always)]
+    pub(crate) fn new() -> KeptTerms {
+        KeptTerms {
+            near: [0.0; KEPT_BATCH],
+            far: [f64::NEG_INFINITY; KEPT_BATCH],
+            weight: [0.0; KEPT_BATCH],
+            len: 0,
+            sum: 0.0,
+        }
+    }
+
+    /// Queue the term of near-lobe exponent `e` (`a = |μ·θ|`, weight `w`) if truncation keeps
+    /// it (`e ≥ −c²/2`). Branch-free but for the rare full queue: the entry is always written
+    /// and counted only when kept.
+    #[inline(always)]
+    pub(crate) fn push_if_kept<O: Orientation>(&mut self, k: &Kernel<O>, e: f64, a: f64, w: f64) {
+        let i = self.len;
+        self.near[i] = e;
+        self.far[i] = k.far_exponent(e, a);
+        self.weight[i] = w;
+        self.len = i + (e >= k.min_exponent()) as usize;
+        if self.len == KEPT_BATCH {
+            self.flush();
+        }
+    }
+
+    /// Add the queued terms to the sum, in order. The exponentials run over the queue rounded
+    /// up to whole vectors (the entries past `len` are stale but finite or −∞: computed, unused).
+    #[inline(always)]
+    fn flush(&mut self) {
+        const VECTOR: usize = 4;
+        let padded = self.len.div_ceil(VECTOR) * VECTOR;
+        let mut t = [0.0; KEPT_BATCH];
+        for i in 0..padded.min(KEPT_BATCH) {
+            t[i] = self.weight[i] * (exp_kept(self.near[i]) + exp_kept(self.far[i]));
+        }
+        for &ti in &t[..self.len] {
+            self.sum += ti;
+        }
+        self.len = 0;
+    }
+
+    /// The sum of every queued term.
+    #[inline(always)]
+    pub(crate) fn finish(mut self) -> f64 {
+        if self.len > 0 {
+            self.flush();
+        }
+        self.sum
+    }
+}
 
 /// The particles in a grid's slot order, structure of arrays: x, y, z, four orientation
 /// components (the fourth zero on S²) and the weights; padding slots have NaN positions, zero
@@ -106,8 +175,11 @@ pub(crate) fn gaussian<O: Orientation>(
 ) -> f64 {
     #[cfg(target_arch = "x86_64")]
     {
-        if std::arch::is_x86_feature_detected!("avx2") {
-            // SAFETY: the processor has AVX2 (just detected).
+        // Every AVX2 processor has POPCNT too; both are checked (cached flags, no CPUID).
+        if std::arch::is_x86_feature_detected!("avx2")
+            && std::arch::is_x86_feature_detected!("popcnt")
+        {
+            // SAFETY: the processor has AVX2 and POPCNT (just detected).
             return unsafe { gaussian_avx2(grid, cols, narrow, k, p, ob) };
         }
     }
@@ -115,7 +187,7 @@ pub(crate) fn gaussian<O: Orientation>(
 }
 
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
+#[target_feature(enable = "avx2,popcnt")]
 fn gaussian_avx2<O: Orientation>(
     grid: &CellGrid,
     cols: &Columns,
@@ -126,7 +198,7 @@ fn gaussian_avx2<O: Orientation>(
 ) -> f64 {
     if let Some(narrow) = narrow {
         let radius = search_radius(k);
-        // SAFETY: this function runs only where AVX2 was detected.
+        // SAFETY: this function runs only where AVX2 and POPCNT were detected.
         return unsafe {
             crate::narrow_filter::gaussian_prefiltered_avx2(grid, narrow, k, p, ob, radius)
         };
@@ -160,7 +232,7 @@ fn gaussian_portable<O: Orientation>(
     let w = cols.weights;
     let mut e = [0.0f64; BLOCK];
     let mut near = [0.0f64; BLOCK];
-    let mut sum = 0.0;
+    let mut kept_terms = KeptTerms::new();
     for (range_start, range_end) in grid.ranges_near(p, radius) {
         for start in (range_start..range_end).step_by(BLOCK) {
             let len = (range_end - start).min(BLOCK);
@@ -189,12 +261,12 @@ fn gaussian_portable<O: Orientation>(
             }
             for j in 0..len {
                 if e[j] >= min_e {
-                    sum += w[start + j] * k.truncated_gaussian_from_exponent(e[j], near[j]);
+                    kept_terms.push_if_kept(k, e[j], near[j], w[start + j]);
                 }
             }
         }
     }
-    sum
+    kept_terms.finish()
 }
 
 #[cfg(test)]
@@ -216,6 +288,9 @@ mod tests {
             (50.0, 0.3, true),
             (0.0, 0.004, true),
             (0.0, 1e-3, false),
+            // Broad orientations: hundreds of kept terms per query fill the candidate and
+            // kept-term batches many times over.
+            (0.0, 3.0, true),
             (1e5, 0.3, false),
         ] {
             check_against_plain_sum(far, sigma_r, want_narrow);
