@@ -45,6 +45,7 @@ from ..conventions import compose_poses, invert_pose, matrix_from_quat, quat_mul
 from ..density import R3S2Density, _seed
 from ..pose import PoseEstimate, estimate_pose, point_pair_hypotheses, pose_verification
 from .model import HierarchicalModel
+from .visibility import RangeView
 
 __all__ = ["HierarchicalPoseEstimate", "PartBelief", "estimate_pose_hierarchical"]
 
@@ -55,6 +56,18 @@ MESSAGE_POSITION_FRACTION = 0.05
 MESSAGE_ORIENTATION_BANDWIDTH = 0.15
 #: Fraction of a part's primitives explained above which the part is called visible.
 VISIBLE_THRESHOLD = 0.3
+#: Fewest scene particles in object-sized segments for the anchors to be restricted to them.
+MIN_ELIGIBLE_ANCHORS = 200
+#: Particles of the thinned leaf that screens the leaf's votes before the full verification.
+SCREEN_POINTS = 120
+#: Penalty per unit of free-space fraction of the object pose a leaf hypothesis implies.
+FREE_SPACE_WEIGHT = 1.0
+#: Particles of the thinned model whose free-space fraction judges the leaf hypotheses.
+FREE_SPACE_POINTS = 200
+#: Candidates (best by ``V``) whose visibility consistency is checked by the final ranking.
+RANKED_BY_VISIBILITY = 16
+#: Model particles (evenly spread) of the ICP polishing BP's root candidates.
+ICP_POINTS = 300
 
 
 @dataclass(frozen=True)
@@ -175,24 +188,99 @@ class _SceneIndex:
         return x
 
 
+# ----------------------------------------------------------------------------- ranking
+
+def _view(scene: R3S2Density, viewpoint) -> RangeView | None:
+    """The scene's range view from ``viewpoint`` (``None`` without one)."""
+    if viewpoint is None:
+        return None
+    return RangeView(scene.particles[:, :3], viewpoint, scene.position_bandwidth)
+
+
+def _visibility_scores(flat, view, index, poses, coverage, weight):
+    """``V − λ K`` per pose: the segment coverage ``V`` less ``λ`` times the fraction ``K`` of
+    the model that the view predicts visible at the pose (self-visible, not behind a return)
+    but that the scene does not explain."""
+    pts = flat.particles[:, :3]
+    out = np.empty(len(poses))
+    for i, x in enumerate(poses):
+        moved = pts @ matrix_from_quat(x[3:]).T + x[:3]
+        unexplained = view.predicted_visible(moved) & ~index.explained(flat.particles, x)
+        out[i] = coverage[i] - weight * float(unexplained.mean())
+    return out
+
+
 # ----------------------------------------------------------------------------- inference
 
-def _leaf_evidence(model, k, scene, anchors, seed, per_part, st, sr):
-    leaf = model.parts[k].density
+def _leaf_evidence(leaf, screen, frame, scene, anchors, seed, per_part, st, sr, view=None, object_points=None):
+    """A leaf's weighted pose particles: point-pair votes from ``anchors``, screened by the
+    coverage of an evenly thinned copy of the leaf (``screen``), the best ``4 × per_part``
+    verified with the whole leaf, then non-maximum suppression. With a ``view``, each score is
+    lowered by :data:`FREE_SPACE_WEIGHT` times the fraction of ``object_points`` (the model,
+    thinned, object frame) that the object pose the hypothesis implies (``x ∘ F_leaf⁻¹``) puts in
+    space the sensor saw empty: a leaf fits many clutter surfaces, the whole object at the
+    implied pose mostly does not."""
     _, poses, _ = point_pair_hypotheses(leaf, scene, anchors, seed=seed)
     if len(poses) == 0:
         return np.zeros((0, 7)), np.zeros(0)
     poses = _normalised(poses)
-    v = np.asarray(pose_verification(leaf, scene, poses), dtype=np.float64)
-    return _suppress(poses, v, per_part, st, sr)
+    if len(poses) > 4 * per_part:
+        v0 = np.asarray(pose_verification(screen, scene, poses), dtype=np.float64)
+        keep = np.argsort(-v0, kind="stable")[:8 * per_part]
+        poses, v0 = poses[keep], v0[keep]
+    free = np.zeros(len(poses))
+    if view is not None:
+        to_object = np.repeat(invert_pose(frame)[None], len(poses), axis=0)
+        free = view.free_fraction(object_points, compose_poses(poses, to_object))
+    if len(poses) > 4 * per_part:
+        keep = np.argsort(-(v0 - FREE_SPACE_WEIGHT * free), kind="stable")[:4 * per_part]
+        poses, free = poses[keep], free[keep]
+    v = np.asarray(pose_verification(leaf, scene, poses), dtype=np.float64) - FREE_SPACE_WEIGHT * free
+    return _suppress(poses, np.maximum(v, 0.0), per_part, st, sr)
 
 
-def _belief(y, messages, floor, st, sr):
-    """``b(y) = Π_c (ε + m_c(y)) / (1 + ε)`` over a part's incoming messages."""
-    b = np.ones(len(y))
-    for m, w in messages:
-        b *= (floor + _max_message(y, m, w, st, sr)) / (1.0 + floor)
-    return b
+def _thinned(d: R3S2Density, n: int) -> R3S2Density:
+    """Every ``⌈|d| / n⌉``-th particle of ``d`` (the same density when it has at most ``n``)."""
+    step = -(-len(d) // n)
+    if step <= 1:
+        return d
+    p = d.particles[::step]
+    return R3S2Density(p, position_bandwidth=d.position_bandwidth, orientation_bandwidth=d.orientation_bandwidth,
+                       kernel=d.kernel, cutoff=d.cutoff)
+
+
+def _anchors(model, scene, count, rng):
+    """``count`` scene particles the leaf votes start from, drawn among those of smooth segments
+    no larger than the model (a bigger smooth surface — the table, a wall — cannot be the
+    object, the core's rule for its own anchors); all particles when fewer than
+    :data:`MIN_ELIGIBLE_ANCHORS` qualify."""
+    identity = np.array([[0.0, 0, 0, 1, 0, 0, 0]])
+    _, labels = pose_verification(model.flat, scene, identity, return_segments=True)
+    size = np.bincount(labels)[labels]
+    eligible = np.flatnonzero(size <= len(model.flat))
+    if len(eligible) < min(MIN_ELIGIBLE_ANCHORS, len(scene)):
+        eligible = np.arange(len(scene))
+    return np.sort(rng.choice(eligible, size=min(int(count), len(eligible)), replace=False))
+
+
+def _log_belief(y, messages, log_floor, st, sr):
+    """``log b(y) = Σ_c max(log m_c(y), L_c log f)`` over a part's incoming messages, each
+    ``(particles, log weights, L_c)``: ``log m_c(y) = max_i (log w_i + log K(y, y_i))`` and the
+    floor ``f^{L_c}``, ``f = ε / (1 + ε)``, is what a child's subtree of ``L_c`` leaves
+    contributes where none of them has evidence — the same for every hypothesis, so an occluded
+    child rescales the belief instead of vetoing it, and a hypothesis supported by one leaf
+    weighs the same whatever the depth of that leaf."""
+    out = np.zeros(len(y))
+    for particles, log_w, n_leaves in messages:
+        floor = n_leaves * log_floor
+        if len(particles):
+            k = _kernel(y, particles, st, sr)
+            with np.errstate(divide="ignore"):
+                term = (np.log(k) + log_w[None]).max(axis=1)
+            out += np.maximum(term, floor)
+        else:
+            out += floor
+    return out
 
 
 def _message(particles, relation, seed):
@@ -204,9 +292,10 @@ def _message(particles, relation, seed):
 
 
 def estimate_pose_hierarchical(model: HierarchicalModel, scene: R3S2Density, *, seed: int | None = None,
-                               anchors: int = 150, per_part: int = 24, floor: float = DEFAULT_FLOOR,
+                               anchors: int = 250, per_part: int = 24, floor: float = DEFAULT_FLOOR,
                                flat_evidence: bool = True, icp_iterations: int = 10,
-                               visible_threshold: float = VISIBLE_THRESHOLD,
+                               visible_threshold: float = VISIBLE_THRESHOLD, ranking: str = "visibility",
+                               contradiction_weight: float = 0.25, polish: int = 8,
                                **flat_settings) -> HierarchicalPoseEstimate:
     """Object pose of a :class:`HierarchicalModel` in ``scene`` by belief propagation (module
     docstring). ``anchors``: scene particles the leaf votes start from; ``per_part``: belief
@@ -221,6 +310,7 @@ def estimate_pose_hierarchical(model: HierarchicalModel, scene: R3S2Density, *, 
     if not isinstance(scene, R3S2Density):
         raise TypeError(f"scene must be an R3S2Density (a visual model), got {type(scene).__name__}")
     for name, v, lo, hi in (("anchors", anchors, 1, 100_000), ("per_part", per_part, 1, 10_000),
+                            ("polish", polish, 0, 10_000),
                             ("icp_iterations", icp_iterations, 0, 1000)):
         if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer)):
             raise TypeError(f"{name} must be an int, got {type(v).__name__}")
@@ -236,48 +326,63 @@ def estimate_pose_hierarchical(model: HierarchicalModel, scene: R3S2Density, *, 
     diameter = float(np.linalg.norm(pts.max(axis=0) - pts.min(axis=0)))
     st, sr = MESSAGE_POSITION_FRACTION * diameter, MESSAGE_ORIENTATION_BANDWIDTH
     rng = np.random.default_rng(s)
-    anchor_idx = np.sort(rng.choice(len(scene), size=min(int(anchors), len(scene)), replace=False))
+    anchor_idx = _anchors(model, scene, anchors, rng)
 
-    beliefs: dict[int, tuple[NDArray, NDArray]] = {}
-    incoming: dict[int, list] = {}
+    stages: dict[str, float] = {}
+    view = _view(scene, flat_settings.get("viewpoint"))
+    free_pts = _thinned(model.flat, FREE_SPACE_POINTS).particles[:, :3]
+    beliefs: dict[int, tuple[NDArray, NDArray]] = {}  # reported particles and weights
+    log_weights: dict[int, NDArray] = {}  # the particles' log weights in the upward pass
+    leaf_count: dict[int, int] = {}
+    log_floor = float(np.log(floor / (1.0 + floor)))
     for part in model.parts:  # children before parents: an upward pass in index order
         k = part.index
         if part.is_leaf:
-            beliefs[k] = _leaf_evidence(model, k, scene, anchor_idx, (s + 7919 * k) % 2**64, per_part, st, sr)
+            leaf = part.density
+            beliefs[k] = _leaf_evidence(leaf, _thinned(leaf, SCREEN_POINTS), part.frame, scene, anchor_idx,
+                                        (s + 7919 * k) % 2**64, per_part, st, sr, view, free_pts)
+            log_weights[k] = np.log((floor + beliefs[k][1]) / (1.0 + floor))
+            leaf_count[k] = 1
             continue
-        messages = []
-        for c in part.children:
-            xs, ws = beliefs[c]
-            messages.append((_message(xs, model.parts[c].relation, (s + 104729 * c) % 2**64), ws))
-        cand = np.vstack([m for m, _ in messages])
+        leaf_count[k] = sum(leaf_count[c] for c in part.children)
+        messages = [(_message(beliefs[c][0], model.parts[c].relation, (s + 104729 * c) % 2**64),
+                     log_weights[c], leaf_count[c]) for c in part.children]
+        cand = np.vstack([m for m, _, _ in messages])
         if len(cand) == 0:
-            beliefs[k] = (np.zeros((0, 7)), np.zeros(0))
+            beliefs[k], log_weights[k] = (np.zeros((0, 7)), np.zeros(0)), np.zeros(0)
             continue
-        incoming[k] = messages
-        beliefs[k] = _suppress(cand, _belief(cand, messages, floor, st, sr), per_part, st, sr)
+        kept, log_b = _suppress(cand, _log_belief(cand, messages, log_floor, st, sr), per_part, st, sr)
+        log_weights[k] = log_b
+        beliefs[k] = (kept, np.exp(log_b - log_b.max()))
 
+    stages["upward"] = time.perf_counter() - t0
     root = model.root
-    candidates, cand_belief = beliefs[root]
-    flat_est = None
-    if flat_evidence or len(candidates) == 0:
-        flat_est = estimate_pose(model.flat, scene, seed=s, **flat_settings)
-        extra = _normalised(np.asarray(flat_est.chains))
-        candidates = np.vstack([candidates, extra]) if len(candidates) else extra
+    candidates = beliefs[root][0][:polish]  # BP's best root particles, best first
     index = _SceneIndex(scene)
-    icp_pts = pts[:: max(1, len(pts) // 500)]
+    icp_pts = pts[:: max(1, len(pts) // ICP_POINTS)]
     polished = []
-    for x in candidates:
+    for x in candidates:  # polished here; the flat search polishes its own candidates
         y = x
         if icp_iterations:
             y = index.icp(icp_pts, index.icp(icp_pts, x, 2.5 * index.st, icp_iterations), index.st, 2 * icp_iterations)
         polished.append(y)
-    polished = _normalised(np.array(polished))
-    both = np.vstack([candidates, polished])
+    both = np.vstack([candidates, _normalised(np.array(polished))]) if len(candidates) else np.zeros((0, 7))
+    stages["polish"] = time.perf_counter() - t0 - stages["upward"]
+    flat_est = None
+    if flat_evidence or len(both) == 0:
+        flat_est = estimate_pose(model.flat, scene, seed=s, **flat_settings)
+        both = np.vstack([both, _normalised(np.asarray(flat_est.chains))])
+        stages["flat"] = flat_est.seconds
+    t1 = time.perf_counter()
     v = np.asarray(pose_verification(model.flat, scene, both), dtype=np.float64)
-    # Ranked by V alone: on the extreme benchmark scenes re-weighting V by the root belief
-    # b_root(y) changed no choice (the wrong modes are supported by a leaf as well).
-    best = int(np.argmax(v))
+    score = v
+    if view is not None and ranking == "visibility":
+        score = v - contradiction_weight  # the lowest V − λK can be (K ≤ 1), for the unchecked
+        top = np.argsort(-v, kind="stable")[:RANKED_BY_VISIBILITY]
+        score[top] = _visibility_scores(model.flat, view, index, both[top], v[top], contradiction_weight)
+    best = int(np.argmax(score))
     pose = both[best]
+    stages["ranking"] = time.perf_counter() - t1
 
     # Top-down pass: the estimate's pose of every part, and what the scene says about it.
     flat_particles = model.flat.particles
@@ -289,11 +394,11 @@ def estimate_pose_hierarchical(model: HierarchicalModel, scene: R3S2Density, *, 
         hx, hb = beliefs.get(part.index, (np.zeros((0, 7)), np.zeros(0)))
         parts.append(PartBelief(index=part.index, pose=x_k, visibility=vis, visible=vis >= visible_threshold,
                                 hypotheses=hx, belief=hb))
-    order = np.argsort(-v, kind="stable")
+    order = np.argsort(-score, kind="stable")
     settings = {"anchors": int(anchors), "per_part": int(per_part), "floor": float(floor),
                 "flat_evidence": bool(flat_evidence), "icp_iterations": int(icp_iterations),
                 "message_bandwidths": (st, sr), "saturation": 0.5, "verify": True, **flat_settings}
     return HierarchicalPoseEstimate(
-        pose=pose, score=float(v[best]), chains=both[order], chain_scores=v[order],
+        pose=pose, score=float(v[best]), chains=both[order], chain_scores=score[order],
         seconds=time.perf_counter() - t0, method="hierarchical", settings=settings,
-        chain_verification=v[order], parts=tuple(parts))
+        chain_verification=v[order], stage_seconds=stages, parts=tuple(parts))
