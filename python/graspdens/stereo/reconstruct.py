@@ -31,8 +31,12 @@ from numpy.typing import NDArray
 
 from .._atomic import atomic_write
 from .edges import EdgeMap, detect_edges, straightened
+from .flat import flat_runs, join_flat_runs
 
-__all__ = ["EdgeSegments", "match_edges", "pair_edges", "reconstruct_edges", "write_segments"]
+__all__ = ["MIN_LINE_SLANT", "EdgeSegments", "match_edges", "pair_edges", "reconstruct_edges", "write_segments"]
+
+#: Edges closer than this to the image rows (radians) are not matched along the rows.
+MIN_LINE_SLANT = np.radians(2.0)
 
 
 @dataclass(frozen=True)
@@ -117,7 +121,7 @@ def _best_matches(a: EdgeMap, a_geo, b: EdgeMap, b_geo, sign: float, d_min, d_ma
 
 def match_edges(left: EdgeMap, right: EdgeMap, *, d_min: float = 1.0, d_max: float = 400.0,
                 max_angle: float = np.radians(20.0), min_slant: float = np.radians(20.0),
-                min_line_slant: float = np.radians(5.0), line_radius: float = 8.0,
+                min_line_slant: float = MIN_LINE_SLANT, line_radius: float = 12.0,
                 max_colour: float = 0.25, uniqueness: float = 1.5):
     """Matches of left edges in the right image (module docstring), mutual best matches only:
     ``(left indices (m,), disparities (m,), left positions (m, 2))`` — the positions are the
@@ -155,11 +159,13 @@ def _fit_line(p: NDArray[np.float64]):
 
 def reconstruct_edges(left_image, right_image, *, focal: float, cx: float, cy: float, baseline: float,
                       cell: int = 10, min_support: int = 5, edges: dict | None = None,
-                      matching: dict | None = None) -> EdgeSegments:
+                      matching: dict | None = None, flat_join: float | None = 3.0) -> EdgeSegments:
     """3-D edge segments from a rectified pair (module docstring). ``focal`` (pixels), principal
     point ``(cx, cy)`` (pixels), ``baseline`` (metres; the right camera at ``+baseline`` along
     the left camera's x axis). ``edges`` / ``matching``: keyword settings of
-    :func:`detect_edges` / :func:`match_edges`."""
+    :func:`detect_edges` / :func:`match_edges`. ``flat_join``: how far (pixels) the end of an
+    edge along the rows may lie from reconstructed segments to be lifted through them
+    (:mod:`.flat`); ``None``: such edges are left out."""
     for name, val in (("focal", focal), ("baseline", baseline)):
         if not (np.isfinite(val) and val > 0):
             raise ValueError(f"{name} must be a finite number > 0, got {val}")
@@ -167,6 +173,8 @@ def reconstruct_edges(left_image, right_image, *, focal: float, cx: float, cy: f
         raise ValueError(f"the principal point must be finite, got ({cx}, {cy})")
     if np.shape(left_image) != np.shape(right_image):
         raise ValueError(f"the images differ in size: {np.shape(left_image)} and {np.shape(right_image)}")
+    if flat_join is not None and not (np.isfinite(flat_join) and flat_join > 0):
+        raise ValueError(f"flat_join must be a number of pixels > 0 or None, got {flat_join}")
     if not (isinstance(cell, (int, np.integer)) and cell >= 2 and isinstance(min_support, (int, np.integer))
             and min_support >= 3):
         raise ValueError(f"cell must be an int >= 2 pixels and min_support an int >= 3, got {cell}, {min_support}")
@@ -204,8 +212,15 @@ def reconstruct_edges(left_image, right_image, *, focal: float, cx: float, cy: f
         colours.append(np.concatenate([np.median(el.colour_plus[e], axis=0), np.median(el.colour_minus[e], axis=0)]))
         support.append(len(group))
     seg = np.asarray(segments, dtype=np.float64).reshape(-1, 2, 3)
-    return EdgeSegments(seg, np.asarray(colours, dtype=np.float64).reshape(-1, 6),
-                        np.asarray(support, dtype=np.int64), pts)
+    col = np.asarray(colours, dtype=np.float64).reshape(-1, 6)
+    sup = np.asarray(support, dtype=np.int64)
+    if flat_join is not None:
+        # Edges too close to the rows to match: lifted through the corners they run between.
+        slant = (matching or {}).get("min_line_slant", MIN_LINE_SLANT)
+        ends, run_colours, pixels = flat_runs(el, max_slant=slant)
+        f_seg, f_col, run = join_flat_runs(ends, run_colours, seg, col, focal=focal, cx=cx, cy=cy, join=flat_join)
+        seg, col, sup = np.concatenate([seg, f_seg]), np.concatenate([col, f_col]), np.concatenate([sup, pixels[run]])
+    return EdgeSegments(seg, col, sup, pts)
 
 
 def pair_edges(pair, **kw) -> EdgeSegments:
