@@ -143,7 +143,8 @@ def _graspdens_hierarchical():
     """graspdens' hierarchical model (SPEC §11, ``docs/hierarchy.md``): the same surface model,
     learned into a tree of parts with the defaults, located by belief propagation. The time
     covers both models, the learning and the inference. The last estimate (with its per-part
-    visibility) is kept on ``run.last`` for the visibility check against the ground truth."""
+    visibility) is kept on ``run.estimate`` for the visibility check against the ground truth;
+    ``run.last`` holds the CPU time and the inference's stage timings."""
     def run(model_points, model_normals, scene_points, viewpoint, *, diameter, seed):
         try:
             from graspdens import visual
@@ -152,16 +153,17 @@ def _graspdens_hierarchical():
             raise MethodUnavailable(f"graspdens does not import: {exc}") from None
         if not hasattr(visual, "hierarchical_model"):
             raise MethodUnavailable("graspdens.visual has no hierarchical_model")
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         voxel = visual.default_voxel(diameter)
         model = visual.hierarchical_model(visual.surface_model(model_points, model_normals, voxel=voxel))
         scene = visual.scene_model(scene_points, voxel=voxel, viewpoint=viewpoint)
         est = estimate_pose(model, scene, seed=seed, viewpoint=viewpoint)
-        run.last = (model, est, voxel)
+        run.estimate = (model, est, voxel)
+        run.last = {"cpu_s": time.process_time() - c0, "stage_seconds": dict(est.stage_seconds)}
         return matrix_from_pose(est.pose), time.perf_counter() - t0
 
     run.__name__ = "graspdens_hierarchical"
-    run.last = None
+    run.last, run.estimate = {}, None
     return run
 
 
@@ -297,7 +299,7 @@ def main(argv=None):
                     help="also run graspdens' hierarchical model (belief propagation, docs/hierarchy.md) "
                          "and check its per-part visibility against the ground truth")
     ap.add_argument("--settings", nargs="*", default=list(scenes.SETTINGS), choices=list(scenes.SETTINGS),
-                    help="synthetic settings to generate (default: all)")
+                    help="synthetic settings to generate, or to take from --cache (default: all)")
     ap.add_argument("--no-real", action="store_true", help="skip the real-scan cases")
     ap.add_argument("--remove-plane", action="store_true",
                     help="drop the table plane (RANSAC, graspdens.visual.segment_plane) from the "
@@ -324,7 +326,7 @@ def main(argv=None):
     if args.cache and args.cache.exists():
         with args.cache.open("rb") as f:
             cases, scene_seconds = pickle.load(f)
-        cases = _subsample(cases, args.scenes)
+        cases = [c for c in _subsample(cases, args.scenes) if c["setting"] in args.settings]
         print(f"[scenes] {len(cases)} scenes from {args.cache}", flush=True)
     elif args.scenes:
         cases, scene_seconds = benchmark_cases(bunny, clutter, args.scenes, args.seed, args.settings)
@@ -375,7 +377,7 @@ def main(argv=None):
             if case["gt"] is not None:
                 rec.update(evaluate(est, case["gt"], m_pts, diam))
             if name == "graspdens-hierarchical" and case["gt"] is not None:
-                hmodel, hest, voxel = method.last
+                hmodel, hest, voxel = method.estimate
                 truth = part_visibility_truth(hmodel, case, voxel)
                 if truth is not None:
                     rec.update(part_visibility=[p.visibility for p in hest.parts], part_visibility_gt=truth,

@@ -186,3 +186,51 @@ def test_parts_figure(tmp_path, tree):
     assert out.stat().st_size > 10_000
     with pytest.raises(TypeError):
         save_parts_figure(tree.flat, tmp_path / "x.png")
+
+
+# ----------------------------------------------------------------------------- range-view terms
+
+VIEWPOINT = TRUE_POSE[:3] + np.array([0.0, 0.0, 0.6])  # 60 cm above the object
+
+
+def _view_of(flat, pose):
+    """What a sensor at VIEWPOINT sees of the model at ``pose``: the points it leaves visible."""
+    from graspdens.hierarchy.visibility import RangeView
+
+    moved = flat.transformed(pose)
+    seen = RangeView(moved.positions, VIEWPOINT, flat.position_bandwidth).self_visible(moved.positions)
+    return gd.R3S2Density(moved.particles[seen], position_bandwidth=flat.position_bandwidth,
+                          orientation_bandwidth=flat.orientation_bandwidth)
+
+
+def test_visibility_score_penalises_what_the_sensor_should_have_seen(flat):
+    """At the true pose what the view predicts visible is explained (K small); the same pose
+    moved 3 cm towards the sensor floats in space seen empty: most of its predicted-visible
+    points are unexplained, so V − λK ranks it far below the truth."""
+    from graspdens.hierarchy import inference as inf
+    from graspdens.pose import pose_verification
+
+    scene = _view_of(flat, TRUE_POSE)
+    view = inf._view(scene, VIEWPOINT)
+    index = inf._SceneIndex(scene)
+    lifted = TRUE_POSE.copy()
+    lifted[2] += 0.03
+    poses = np.vstack([TRUE_POSE, lifted])
+    v = pose_verification(flat, scene, poses)
+    k_true, k_lifted = (v - inf._visibility_scores(flat, view, index, poses, v, 1.0))
+    assert k_true < 0.05  # noise of the explanation test at the silhouette only
+    assert k_lifted > 0.25 and k_lifted > 10 * k_true
+    assert view.free_fraction(flat.positions, lifted[None])[0] > 0.2
+
+
+def test_bp_with_a_viewpoint_finds_a_single_view(flat, tree):
+    """A one-sided view (what a sensor sees) with the free-space and visibility terms on."""
+    scene = _view_of(flat, TRUE_POSE)
+    est = gd.estimate_pose(tree, scene, seed=7, anchors=80, flat_evidence=False, viewpoint=VIEWPOINT)
+    diameter = visual.cloud_diameter(flat.positions)
+    assert _add(est.pose, TRUE_POSE, flat.positions) < 0.01 * diameter
+    assert est.settings["ranking"] == "visibility" and set(est.stage_seconds) >= {"upward", "polish", "ranking"}
+    with pytest.raises(ValueError, match="ranking"):
+        gd.estimate_pose(tree, scene, ranking="best", flat_evidence=False)
+    with pytest.raises(ValueError, match="contradiction_weight"):
+        gd.estimate_pose(tree, scene, contradiction_weight=float("nan"), flat_evidence=False)

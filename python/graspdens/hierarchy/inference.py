@@ -1,32 +1,48 @@
 """Pose inference in a hierarchical model by max-product belief propagation on its tree.
 
 Notation: ``x_k`` is the pose of part ``k`` in the scene (part frame → scene, ``(7,)``), ``ψ_{p→c}``
-the relation density of child ``c``'s pose in parent ``p``'s frame (:mod:`.model`).
+the relation density of child ``c``'s pose in parent ``p``'s frame (:mod:`.model`), ``X`` the
+object pose, ``F_k`` part ``k``'s frame in the object.
 
+0. **Anchors**: ``anchors`` scene particles drawn among those of smooth scene segments no larger
+   than the model (the verification's segments; a bigger smooth surface — table, wall — cannot
+   be the object), which is where a leaf's votes can be right.
 1. **Leaf evidence** ``φ_l(x)``: point-pair votes of the leaf's density alone
    (:func:`graspdens.pose.point_pair_hypotheses`, the flat search's hypothesis machinery) from
-   ``anchors`` scene particles, each hypothesis weighted by its segment-coverage score
-   (:func:`graspdens.pose.pose_verification`, the fraction of the leaf the scene explains); the
-   ``per_part`` best after non-maximum suppression form a weighted particle set ``{(x_i, s_i)}``.
+   the anchors, screened by the segment coverage of a thinned leaf (120 particles), then scored
+   ``s = V_leaf(x) − 1.0 · F(x ∘ F_l⁻¹)``: the leaf's segment coverage
+   (:func:`graspdens.pose.pose_verification`, the fraction of the leaf the scene explains) less
+   the fraction ``F`` of the whole model (thinned to 200 particles) that the *object pose the
+   hypothesis implies* puts in space the sensor saw empty (:class:`.visibility.RangeView`; only
+   with a ``viewpoint``). A leaf fits many clutter surfaces; the object it implies there mostly
+   floats in front of something the sensor saw. The ``per_part`` best after non-maximum
+   suppression form a weighted particle set ``{(x_i, s_i)}``.
 2. **Message** child → parent: the cross-correlation of the child's belief with the relation
    density (Section 2.3) — each particle moved into the parent's pose space,
    ``y_i = x_i ∘ r_i⁻¹`` with ``r_i ~ ψ_{p→c}`` — read as a max-product message
-   ``m_{c→p}(y) = max_i s_i K(y, y_i)`` with the unnormalised kernel
+   ``m_{c→p}(y) = max_i w_i K(y, y_i)`` with the unnormalised kernel
    ``K = exp(−|Δt|²/2σ_t² − d(q, q')²/2σ_r²)`` (``d`` of Eq. 2.1), ``σ_t = 0.05`` diameter,
    ``σ_r = 0.15 rad``: a child's pose error tilts the parent by its lever arm, so messages are
    broader than the relations.
 3. **Belief** of a parent, on the union of its incoming message particles (importance sampling
-   from the messages' mixture): ``b_p(y) = Π_c (ε + m_{c→p}(y)) / (1 + ε)`` with a floor
-   ``ε = 0.05`` — an occluded child (no evidence) scales every hypothesis alike instead of
-   vetoing the object, which is what makes parts robust to occlusion. ``b_p`` lies in (0, 1].
-4. **Top**: the root's belief is the object pose likelihood. Its ``per_part`` best particles —
-   plus, with ``flat_evidence=True`` (default), the flat search's candidates (the one-part
-   model's own evidence at the root: on the pose benchmark BP alone found 83 / 17 / 17 % of the
-   moderate / hard / extreme scenes against the flat search's 100 / 100 / 50 %, with it
-   100 / 100 / 50 %) — are polished by point-to-plane ICP of the full model (pairs within
-   2.5 σ_t, then σ_t) and ranked by the full model's segment-coverage score ``V``
-   (:func:`graspdens.pose.pose_verification`, the flat search's criterion, so that both are
-   judged on one scale); the best one is the estimate (the likelihood's largest mode).
+   from the messages' mixture), in the log domain:
+   ``log b_p(y) = Σ_c max(log m_{c→p}(y), L_c log f)`` with leaf weights
+   ``w = (ε + s)/(1 + ε)``, ``f = ε/(1 + ε)``, ``ε = 0.05`` and ``L_c`` the leaves below ``c``.
+   The floor ``f^{L_c}`` is what a subtree contributes where none of its leaves has evidence:
+   an occluded child scales every hypothesis alike instead of vetoing the object, and a
+   hypothesis seen by one leaf weighs the same whatever that leaf's depth in the tree (a floor
+   ``ε`` added at every level instead made deep leaves lose to shallow ones: on the extreme
+   benchmark scenes the right pose, voted by a leaf three levels down, was dropped at the root).
+4. **Top**: the root's belief is the object pose likelihood. Its ``polish`` best particles are
+   polished by point-to-plane ICP of the full model (pairs within 2.5 σ_t, then σ_t); with
+   ``flat_evidence=True`` (default) the flat search's candidates (already polished) join them —
+   the one-part model's own evidence at the root. Every candidate gets the full model's segment
+   coverage ``V`` (the flat search's criterion); with a ``viewpoint`` the 16 best by ``V`` are
+   ranked by ``V − λ K`` (``λ = contradiction_weight = 0.25``), ``K`` the fraction of the model
+   that the view predicts visible at the pose (facing the sensor unhidden by the model itself,
+   not behind a scene return) but that the scene does not explain: a pose is judged on what
+   the sensor should have seen of it, which is fair to a heavily occluded object and not to a
+   pose laid over clutter. The best one is the estimate (the likelihood's largest mode).
 5. **Per-part beliefs**: the estimate is pushed down the tree (``x_k = X ∘ F_k``) and each part's
    *visibility* is the fraction of its primitives that a scene primitive explains at that pose
    (position within 1.5 σ_t, normal within 1.5 σ_r) — the flat verification's explanation test.
@@ -75,7 +91,8 @@ class PartBelief:
     """A part's pose in the scene (part frame → scene, ``(7,)``), its visibility (fraction of its
     primitives explained by the scene at that pose, in [0, 1]), ``visible`` (``visibility ≥
     0.3``), and its belief particles before the top-down pass: ``hypotheses`` ``(m, 7)`` with
-    weights ``belief`` ``(m,)`` (leaves: evidence; inner parts: ``b_p``)."""
+    weights ``belief`` ``(m,)`` (leaves: the evidence ``s``; inner parts: ``b_p`` relative to the
+    part's best particle, in (0, 1])."""
 
     index: int
     pose: NDArray[np.float64]
@@ -299,12 +316,16 @@ def estimate_pose_hierarchical(model: HierarchicalModel, scene: R3S2Density, *, 
                                **flat_settings) -> HierarchicalPoseEstimate:
     """Object pose of a :class:`HierarchicalModel` in ``scene`` by belief propagation (module
     docstring). ``anchors``: scene particles the leaf votes start from; ``per_part``: belief
-    particles kept per part; ``floor``: ε; ``flat_evidence``: also give the root the flat search's
-    candidates (``graspdens.estimate_pose(model.flat, scene, **flat_settings)``);
-    ``visible_threshold``: visibility above which a part is visible; ``flat_settings`` (``chains``,
-    ``method``, ``refine``, ``viewpoint``, …) are those of :func:`graspdens.estimate_pose` for the
-    flat search, which runs only with ``flat_evidence`` or when no leaf found any hypothesis.
-    Deterministic for a seed."""
+    particles kept per part; ``floor``: ε; ``polish``: root particles ICP-polished;
+    ``flat_evidence``: also give the root the flat search's candidates
+    (``graspdens.estimate_pose(model.flat, scene, **flat_settings)``); ``ranking``:
+    ``"visibility"`` (``V − λK`` with ``λ = contradiction_weight``) or ``"coverage"`` (``V``
+    alone); ``visible_threshold``: visibility above which a part is visible; ``flat_settings``
+    (``chains``, ``method``, ``refine``, ``viewpoint``, …) are those of
+    :func:`graspdens.estimate_pose` for the flat search, which runs only with ``flat_evidence`` or
+    when no leaf found any hypothesis. The ``viewpoint`` (sensor position, scene frame) also
+    enables the free-space and visibility terms of steps 1 and 4; without it leaf hypotheses are
+    scored by ``V_leaf`` and candidates by ``V``. Deterministic for a seed."""
     if not isinstance(model, HierarchicalModel):
         raise TypeError(f"model must be a HierarchicalModel, got {type(model).__name__}")
     if not isinstance(scene, R3S2Density):
@@ -316,6 +337,11 @@ def estimate_pose_hierarchical(model: HierarchicalModel, scene: R3S2Density, *, 
             raise TypeError(f"{name} must be an int, got {type(v).__name__}")
         if not lo <= v <= hi:
             raise ValueError(f"{name} must be an integer in [{lo}, {hi}], got {v}")
+    if ranking not in ("visibility", "coverage"):
+        raise ValueError(f"ranking must be 'visibility' or 'coverage', got {ranking!r}")
+    if not (isinstance(contradiction_weight, (int, float, np.floating)) and np.isfinite(contradiction_weight)
+            and contradiction_weight >= 0):
+        raise ValueError(f"contradiction_weight must be a finite number >= 0, got {contradiction_weight!r}")
     if not (isinstance(floor, (int, float, np.floating)) and 0.0 < floor <= 1.0):
         raise ValueError(f"floor must be a number in (0, 1], got {floor!r}")
     if not (isinstance(visible_threshold, (int, float, np.floating)) and 0.0 < visible_threshold < 1.0):
@@ -395,7 +421,8 @@ def estimate_pose_hierarchical(model: HierarchicalModel, scene: R3S2Density, *, 
         parts.append(PartBelief(index=part.index, pose=x_k, visibility=vis, visible=vis >= visible_threshold,
                                 hypotheses=hx, belief=hb))
     order = np.argsort(-score, kind="stable")
-    settings = {"anchors": int(anchors), "per_part": int(per_part), "floor": float(floor),
+    settings = {"anchors": int(anchors), "per_part": int(per_part), "floor": float(floor), "polish": int(polish),
+                "ranking": ranking, "contradiction_weight": float(contradiction_weight),
                 "flat_evidence": bool(flat_evidence), "icp_iterations": int(icp_iterations),
                 "message_bandwidths": (st, sr), "saturation": 0.5, "verify": True, **flat_settings}
     return HierarchicalPoseEstimate(
