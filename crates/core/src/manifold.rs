@@ -54,14 +54,16 @@ pub struct Direction;
 /// The constants of Wood's (1994) rejection sampler for the component `W = μ·X` of a vMF
 /// variate on S^{p−1}, `p = dim`: `b = (−2κ + √(4κ² + (p−1)²))/(p−1)`, `x₀ = (1−b)/(1+b)`,
 /// `c = κx₀ + (p−1) ln(1−x₀²)`. They depend on the kernel only, so a density computes them once
-/// (the logarithm in `c` was a fifth of a draw's time when computed per draw).
+/// (the logarithm in `c` was a fifth of a draw's time when computed per draw). The sampler uses
+/// `c` through `1/(1 − x₀²)` (see [`wood_w`]).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Wood {
     dim: usize,
     kappa: f64,
     b: f64,
     x0: f64,
-    c: f64,
+    /// `1/(1 − x₀²)`, from `1 − x₀² = 4b/(1+b)²` (no cancellation when `x₀ → 1`).
+    inv_one_minus_x0_sq: f64,
 }
 
 impl Wood {
@@ -69,13 +71,12 @@ impl Wood {
         let m = (dim - 1) as f64;
         let b = m / (2.0 * kappa + (4.0 * kappa * kappa + m * m).sqrt()); // stable form of b
         let x0 = (1.0 - b) / (1.0 + b);
-        let c = kappa * x0 + m * (1.0 - x0 * x0).ln();
         Wood {
             dim,
             kappa,
             b,
             x0,
-            c,
+            inv_one_minus_x0_sq: (1.0 + b) * (1.0 + b) / (4.0 * b),
         }
     }
 
@@ -86,29 +87,33 @@ impl Wood {
 }
 
 /// Wood's sampler: draw `Z ~ Beta((p−1)/2, (p−1)/2)`, `W = (1 − (1+b)Z)/(1 − (1−b)Z)`, accept
-/// when `κW + (p−1) ln(1 − x₀W) − c ≥ ln U`.
+/// when `κW + (p−1) ln(1 − x₀W) − c ≥ ln U`. With `c` expanded and `t = (1 − x₀W)/(1 − x₀²)`
+/// that is `κ(W − x₀) + (p−1) ln t ≥ ln U`, i.e. `t^{p−1} ≥ U e^{−κ(W − x₀)}`: one exponential
+/// where the logarithmic form took two logarithms (its squeeze `ln y ≥ 1 − 1/y` around
+/// `y = 1 − x₀W ≈ 0.02` never held at σ_r = 0.3 rad; the logarithms were a tenth of a draw).
+/// `t ∈ [1/(1+x₀), 1/(1−x₀)]`, so `t^{p−1}` neither overflows nor underflows for the
+/// concentrations of [`crate::limits`]; an `e^{−κ(W−x₀)}` overflowing to ∞ rejects, as the
+/// exact test does.
+#[inline]
 fn wood_w(wood: &Wood, rng: &mut Rng) -> f64 {
     let Wood {
         dim,
         kappa,
         b,
         x0,
-        c,
+        inv_one_minus_x0_sq,
     } = *wood;
     if kappa < 1e-12 {
         // Uniform on the sphere: the marginal of W is Beta((p−1)/2,(p−1)/2) mapped to [−1,1].
         return 2.0 * beta_half_dim(dim, rng) - 1.0;
     }
-    let m = (dim - 1) as f64;
     loop {
         let z = beta_half_dim(dim, rng);
         let w = (1.0 - (1.0 + b) * z) / (1.0 - (1.0 - b) * z);
         let u = rng.uniform_open0();
-        // Squeeze: with ln y ≥ 1 − 1/y and ln u ≤ u − 1, the cheap bound below implies the exact
-        // test, so it accepts the same draws without the two logarithms (most draws at the
-        // concentrations of grasp densities).
-        let y = 1.0 - x0 * w;
-        if kappa * w + m * (1.0 - 1.0 / y) - c >= u - 1.0 || kappa * w + m * y.ln() - c >= u.ln() {
+        let t = (1.0 - x0 * w) * inv_one_minus_x0_sq;
+        let t_power = if dim == 4 { t * t * t } else { t * t };
+        if t_power >= u * (-kappa * (w - x0)).exp() {
             return w.clamp(-1.0, 1.0);
         }
     }
@@ -335,6 +340,60 @@ mod tests {
                 (mean - want).abs() < 5.0 * sd / (n as f64).sqrt(),
                 "κ={kappa}: {mean} vs {want}"
             );
+        }
+    }
+
+    /// Wood's sampler on S³ and S² draws `W = μ·X` with the vMF marginal density
+    /// `∝ e^{κw}(1 − w²)^{(p−3)/2}` on [−1, 1]: binned frequencies within 5 binomial standard
+    /// errors of that law (integrated by Simpson's rule), at the concentration of σ_r = 0.3 rad
+    /// on S³ (κ ≈ 89), a broad one and a sharp one.
+    #[test]
+    fn wood_marginal_follows_the_vmf_law() {
+        for (dim, kappa) in [
+            (4, Quaternion::kappa_from_angle(0.3)),
+            (4, 2.0),
+            (4, 3000.0),
+            (3, 22.6),
+        ] {
+            let wood = Wood::new(dim, kappa);
+            let mut rng = Rng::stream(21, dim as u64);
+            let n = 200_000;
+            // Bins in s = 1 − w, geometric from the mode outwards, so every bin holds draws.
+            let edges: Vec<f64> = (0..=12)
+                .map(|k| (2.0f64).min(0.3 / kappa * 1.8f64.powi(k) - 0.3 / kappa))
+                .collect();
+            // Bin b (1 ≤ b ≤ edges.len()) holds s in [bounds[b − 1], bounds[b]).
+            let bounds: Vec<f64> = edges.iter().copied().chain([2.0]).collect();
+            let mut counts = vec![0usize; bounds.len()];
+            for _ in 0..n {
+                let s = 1.0 - wood_w(&wood, &mut rng);
+                counts[edges.partition_point(|&e| e <= s)] += 1;
+            }
+            // Unnormalised density of s on [0, 2]: e^{−κs}(s(2 − s))^{(p−3)/2}.
+            let f = |s: f64| {
+                (-kappa * s).exp() * (s * (2.0 - s)).max(0.0).powf((dim as f64 - 3.0) / 2.0)
+            };
+            let integral = |a: f64, b: f64| {
+                let m = 2000;
+                let h = (b - a) / m as f64;
+                let inner: f64 = (1..m)
+                    .map(|i| f(a + i as f64 * h) * if i % 2 == 1 { 4.0 } else { 2.0 })
+                    .sum();
+                (f(a) + f(b) + inner) * h / 3.0
+            };
+            // Bin by bin: each bin is resolved by the rule, however sharp the law.
+            let mass: Vec<f64> = bounds.windows(2).map(|w| integral(w[0], w[1])).collect();
+            let total: f64 = mass.iter().sum();
+            for b in 1..bounds.len() {
+                let p = mass[b - 1] / total;
+                let c = counts[b] as f64;
+                let se = (n as f64 * p * (1.0 - p)).sqrt();
+                assert!(
+                    (c - n as f64 * p).abs() < 5.0 * se + 1.0,
+                    "p = {dim}, κ = {kappa}, bin {b}: {c} vs {}",
+                    n as f64 * p
+                );
+            }
         }
     }
 

@@ -104,15 +104,20 @@ impl NarrowColumns {
         };
         // Whole groups: every column is padded to a multiple of LANES (checked above).
         let groups = (0..weights.len() / LANES)
-            .map(|g| LaneGroup([0, 1, 2, 3, 4, 5, 6].map(|c| {
-                [0, 1, 2, 3, 4, 5, 6, 7].map(|l| narrow(c, g * LANES + l))
-            })))
+            .map(|g| {
+                LaneGroup(
+                    [0, 1, 2, 3, 4, 5, 6]
+                        .map(|c| [0, 1, 2, 3, 4, 5, 6, 7].map(|l| narrow(c, g * LANES + l))),
+                )
+            })
             .collect();
         let rows = (0..weights.len())
-            .map(|i| SlotRow([0, 1, 2, 3, 4, 5, 6, 7].map(|c| match c {
-                7 => weights[i],
-                c => columns[c][i],
-            })))
+            .map(|i| {
+                SlotRow([0, 1, 2, 3, 4, 5, 6, 7].map(|c| match c {
+                    7 => weights[i],
+                    c => columns[c][i],
+                }))
+            })
             .collect();
         Some(NarrowColumns {
             origin,
@@ -244,12 +249,13 @@ pub(crate) unsafe fn gaussian_prefiltered_avx2<O: Orientation>(
     let splat = |v: f32| _mm256_set1_ps(v);
     let pn = [0, 1, 2].map(|i| splat((p[i] - o[i]) as f32));
     let on = ob.map(|v| splat(v as f32));
-    let (inv, kappa, threshold) = (
-        splat(narrow.inv_two_sigma2),
+    // `d2 · (−inv)` is `(−d2) · inv` bit for bit (negation is exact): one operation fewer.
+    let (neg_inv, kappa, threshold) = (
+        splat(-narrow.inv_two_sigma2),
         splat(narrow.kappa),
         splat(narrow.threshold),
     );
-    let (one, zero, sign_bit) = (splat(1.0), splat(0.0), splat(-0.0));
+    let (one, sign_bit) = (splat(1.0), splat(-0.0));
     let groups = &narrow.groups;
     let mut kept = KeptTerms::new();
     let mut candidates = [0u32; CANDIDATE_BATCH + LANES];
@@ -290,7 +296,7 @@ pub(crate) unsafe fn gaussian_prefiltered_avx2<O: Orientation>(
             );
             let a = _mm256_min_ps(_mm256_andnot_ps(sign_bit, dot), one);
             let e = _mm256_sub_ps(
-                _mm256_mul_ps(_mm256_sub_ps(zero, d2), inv),
+                _mm256_mul_ps(d2, neg_inv),
                 _mm256_mul_ps(kappa, _mm256_sub_ps(one, a)),
             );
             // Ordered comparison: the NaN positions of padding slots never pass.

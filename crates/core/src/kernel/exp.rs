@@ -116,7 +116,10 @@ mod tests {
         check(0.0);
         check(-1e-300);
         // The system exp contributes up to one ulp of the difference.
-        assert!(worst < EXP_REL_ERROR - 2.3e-16, "worst relative error {worst:e}");
+        assert!(
+            worst < EXP_REL_ERROR - 2.3e-16,
+            "worst relative error {worst:e}"
+        );
         assert!(worst < 6e-16, "{worst:e}");
     }
 
