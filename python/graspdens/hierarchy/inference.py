@@ -37,8 +37,9 @@ object pose, ``F_k`` part ``k``'s frame in the object.
    polished by point-to-plane ICP of the full model (pairs within 2.5 σ_t, then σ_t); with
    ``flat_evidence=True`` (default) the flat search's candidates (already polished) join them —
    the one-part model's own evidence at the root. Every candidate gets the full model's segment
-   coverage ``V`` (the flat search's criterion); with a ``viewpoint`` the 16 best by ``V`` are
-   ranked by ``V − λ K`` (``λ = contradiction_weight = 0.25``), ``K`` the fraction of the model
+   coverage ``V`` (the flat search's criterion); with a ``viewpoint`` they are ranked by
+   ``V − λ K`` (``λ = contradiction_weight = 1``: a point the sensor should have seen but that
+   is not there costs what an explained point earns), ``K`` the fraction of the model
    that the view predicts visible at the pose (facing the sensor unhidden by the model itself,
    not behind a scene return) but that the scene does not explain: a pose is judged on what
    the sensor should have seen of it, which is fair to a heavily occluded object and not to a
@@ -80,8 +81,8 @@ SCREEN_POINTS = 120
 FREE_SPACE_WEIGHT = 1.0
 #: Particles of the thinned model whose free-space fraction judges the leaf hypotheses.
 FREE_SPACE_POINTS = 200
-#: Candidates (best by ``V``) whose visibility consistency is checked by the final ranking.
-RANKED_BY_VISIBILITY = 16
+#: Model particles (evenly spread) on which the final ranking's contradiction fraction K is counted.
+VISIBILITY_POINTS = 1000
 #: Model particles (evenly spread) of the ICP polishing BP's root candidates.
 ICP_POINTS = 300
 
@@ -312,7 +313,7 @@ def estimate_pose_hierarchical(model: HierarchicalModel, scene: R3S2Density, *, 
                                anchors: int = 250, per_part: int = 24, floor: float = DEFAULT_FLOOR,
                                flat_evidence: bool = True, icp_iterations: int = 10,
                                visible_threshold: float = VISIBLE_THRESHOLD, ranking: str = "visibility",
-                               contradiction_weight: float = 0.25, polish: int = 8,
+                               contradiction_weight: float = 1.0, polish: int = 8,
                                **flat_settings) -> HierarchicalPoseEstimate:
     """Object pose of a :class:`HierarchicalModel` in ``scene`` by belief propagation (module
     docstring). ``anchors``: scene particles the leaf votes start from; ``per_part``: belief
@@ -403,9 +404,7 @@ def estimate_pose_hierarchical(model: HierarchicalModel, scene: R3S2Density, *, 
     v = np.asarray(pose_verification(model.flat, scene, both), dtype=np.float64)
     score = v
     if view is not None and ranking == "visibility":
-        score = v - contradiction_weight  # the lowest V − λK can be (K ≤ 1), for the unchecked
-        top = np.argsort(-v, kind="stable")[:RANKED_BY_VISIBILITY]
-        score[top] = _visibility_scores(model.flat, view, index, both[top], v[top], contradiction_weight)
+        score = _visibility_scores(model.flat, view, index, both, v, contradiction_weight)
     best = int(np.argmax(score))
     pose = both[best]
     stages["ranking"] = time.perf_counter() - t1
