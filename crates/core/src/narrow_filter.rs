@@ -157,9 +157,9 @@ fn push_exact<O: Orientation>(
 
 /// The truncated sum with the single-precision pre-test: every grid range rounded outwards to
 /// whole vectors (inside its padded column: the extra slots are padding or particles beyond
-/// the ball, which the exact test rejects). Per block, pass 1 computes every `e₃₂` and counts
-/// the candidates (vectorised, no branch); pass 2, in the few blocks with candidates, computes
-/// their exact terms.
+/// the ball, which the exact test rejects). Per lane group, the `e₃₂` of its lanes (vectorised
+/// by the compiler, no branch); in the few groups with candidates, their exact terms. The
+/// portable version of [`gaussian_prefiltered_avx2`], for processors without AVX2.
 #[inline(always)]
 pub(crate) fn gaussian_prefiltered<O: Orientation>(
     grid: &CellGrid,

@@ -13,8 +13,12 @@
 //!    no call, over contiguous structure-of-arrays columns, so the compiler vectorises it
 //!    (2 lanes on baseline x86-64, 4 in the AVX2 build chosen at run time);
 //! 2. the truncation test on each exponent (taken by a handful of particles per query: cheap,
-//!    well-predicted) and, for those kept, the exponential (the antipodal lobe's only when it
-//!    is above the cutoff itself: [`Kernel::truncated_gaussian_from_exponent`]).
+//!    well-predicted), the kept ones queued in [`KeptTerms`].
+//!
+//! Both paths queue their kept terms `wᵢ(e^{eᵢ} + e^{fᵢ})` (the antipodal lobe `fᵢ` only when
+//! it is above the cutoff itself: [`Kernel::far_exponent`]) and take the exponentials in
+//! vectorised batches with [`exp_kept`] (relative error below 10⁻¹⁵, part of
+//! [`Kernel::truncation_bound`]).
 //!
 //! Measured alternatives that lost: rejecting by the position exponent first and computing the
 //! orientation factor only for the particles inside the ball (a branch-free index compaction,
