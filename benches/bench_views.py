@@ -62,14 +62,14 @@ def _mesh_points(pose_cam, pts):
     return transform_points(pose_cam, pts)
 
 
-def views_case(name: str, n_views: int, n_scenes: int, seed: int) -> dict:
+def views_case(name: str, n_views: int, n_scenes: int, seed: int, registration: str = "global") -> dict:
     mesh = load_mesh(name)
     diameter = visual.cloud_diameter(mesh.vertices)
     voxel = visual.default_voxel(diameter)
     views = mesh_views(mesh, n_views, seed=seed)
     truth = relative_poses(views)
     t0 = time.perf_counter()
-    result = visual.learn_model([v.points for v in views], voxel=voxel, seed=seed)
+    result = visual.learn_model([v.points for v in views], voxel=voxel, seed=seed, registration=registration)
     seconds = time.perf_counter() - t0
     fused_ok = np.flatnonzero(~np.isnan(result.poses[:, 0]))
     rot = np.degrees(rotation_distance(result.poses[fused_ok, 3:], truth[fused_ok, 3:]))
@@ -97,7 +97,8 @@ def views_case(name: str, n_views: int, n_scenes: int, seed: int) -> dict:
     record = {"object": name, "views": n_views, "fused": len(result.order), "rejected": result.rejected,
               "voxel": voxel, "seconds": seconds, "rot_err_deg": rot.tolist(), "trans_err_voxels": trans.tolist(),
               "adi_voxels": adi, "surface_error_voxels": err, "surface_error_true_poses_voxels": floor,
-              "coverage": cov, "model_particles": len(result.model)}
+              "coverage": cov, "model_particles": len(result.model), "registration": registration,
+              "stage_seconds": result.info.get("seconds", {})}
     if n_scenes:
         record.update(pose_benchmark(name, mesh, result, cam0, voxel, diameter, n_scenes, seed))
     return record
@@ -217,6 +218,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--objects", nargs="+", default=list(OBJECTS), choices=OBJECTS)
     ap.add_argument("--views", type=int, default=8)
+    ap.add_argument("--registration", choices=("global", "incremental"), default="global",
+                    help="learn_model's registration of the views (default: global)")
     ap.add_argument("--scenes", type=int, default=10, help="pose-benchmark scenes per object (0: none)")
     ap.add_argument("--stereo", type=int, default=10, help="stereo scenes (0: none)")
     ap.add_argument("--seed", type=int, default=0)
@@ -224,7 +227,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     records = []
     for name in args.objects:
-        records.append(views_case(name, args.views, args.scenes, args.seed))
+        records.append(views_case(name, args.views, args.scenes, args.seed, args.registration))
         print_views(records[-1:])
     print()
     print_views(records)

@@ -36,7 +36,8 @@ def fused(bunny):
     box = trimesh.creation.box(extents=[0.12, 0.08, 0.16])
     other = mesh_views(box, 1, seed=4, intrinsics=QVGA)[0]
     voxel = 0.2 / 25
-    result = learn_model([v.points for v in views] + [other.points], voxel=voxel, seed=0, chains=4)
+    # Few probe turns: the bunny is no body of revolution (keeps the global path quick).
+    result = learn_model([v.points for v in views] + [other.points], voxel=voxel, seed=0, chains=4, turns=6)
     return views, result, voxel
 
 
@@ -162,3 +163,61 @@ def test_model_command_writes_model_report_and_image(fused, tmp_path, capsys):
     # float32 PLY coordinates: the pose is the same to far below a voxel.
     assert np.linalg.norm(np.array(rep["views"][1]["pose"][:3]) - truth[1, :3]) < voxel
     assert image.stat().st_size > 1000
+
+
+def _cylinder_with_handle(rng, axis, point, radius=0.04, height=0.1, n=3000):
+    """Points and outward normals of a cylinder's side (axis ``axis`` through ``point``) plus
+    a handle-like slab of points whose normals do not meet the axis."""
+    axis = axis / np.linalg.norm(axis)
+    u = np.cross(axis, [1.0, 0.0, 0.0] if abs(axis[0]) < 0.9 else [0.0, 1.0, 0.0])
+    u /= np.linalg.norm(u)
+    w = np.cross(axis, u)
+    phi = rng.uniform(0, 2 * np.pi, n)
+    h = rng.uniform(0, height, n)
+    radial = np.outer(np.cos(phi), u) + np.outer(np.sin(phi), w)
+    pts = point + radius * radial + np.outer(h, axis)
+    # Handle: a flat slab beside the body, facing sideways (normal along w).
+    m = n // 10
+    slab = point + np.outer(rng.uniform(radius, radius + 0.03, m), u) + np.outer(rng.uniform(0.03, 0.07, m), axis)
+    return np.vstack([pts, slab]), np.vstack([radial, np.tile(w, (m, 1))])
+
+
+def test_revolution_axis_is_recovered_despite_a_handle():
+    from graspdens.multiview.revolution import fit_revolution_axis
+
+    rng = np.random.default_rng(5)
+    axis, point = np.array([0.3, -0.5, 0.8]), np.array([0.02, 0.01, 0.6])
+    pts, nrm = _cylinder_with_handle(rng, axis, point)
+    fit = fit_revolution_axis(pts, nrm)
+    axis = axis / np.linalg.norm(axis)
+    assert np.degrees(np.arccos(abs(fit.direction @ axis))) < 0.5
+    off = (fit.point - point) - ((fit.point - point) @ axis) * axis   # distance between the lines
+    assert np.linalg.norm(off) < 5e-4
+    assert fit.rms < 1e-6      # the kept normals (the cylinder's) meet the axis exactly
+    with pytest.raises(ValueError, match="shape"):
+        fit_revolution_axis(pts, nrm[:10])
+
+
+def test_free_space_counts_points_a_sensor_saw_through_or_past():
+    from graspdens.multiview.measures import View, free_space
+
+    # A ring (annulus) facing a sensor at the origin, 0.5 m away: rays hit it, the hole is
+    # background the sensor saw past.
+    g = np.linspace(-0.1, 0.1, 81)
+    xy = np.array(np.meshgrid(g, g)).reshape(2, -1).T
+    ring = xy[(np.hypot(*xy.T) > 0.04) & (np.hypot(*xy.T) < 0.1)]
+    pts = np.column_stack([ring, np.full(len(ring), 0.5)])
+    view = View(0, pts, np.tile([0.0, 0.0, -1.0], (len(pts), 1)), None, np.zeros(3))
+    voxel = 0.005
+    in_front = np.array([[0.07, 0.0, 0.4]])     # on a measured ray, 0.1 m before the surface
+    behind = np.array([[0.07, 0.0, 0.6]])       # occluded: consistent with the view
+    in_hole = np.array([[0.0, 0.0, 0.5]])       # no ray within 2 voxels: seen past
+    outside = np.array([[0.3, 0.0, 0.5]])       # outside the view's cone of rays: unknown
+    eye = np.eye(4)
+    assert free_space(view, eye, in_front, voxel) == 1.0
+    assert free_space(view, eye, behind, voxel) == 0.0
+    assert free_space(view, eye, in_hole, voxel) == 1.0
+    assert free_space(view, eye, in_hole, voxel, background=False) == 0.0
+    assert free_space(view, eye, outside, voxel) == 0.0
+    both = np.vstack([in_front, behind, in_hole, outside])
+    assert free_space(view, eye, both, voxel) == pytest.approx(2 / 3)   # the outside one is not judged

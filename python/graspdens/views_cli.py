@@ -25,6 +25,10 @@ def add_parser(subparsers) -> None:
     p.add_argument("--voxel", type=float, help="model voxel in metres (default: first view's diameter / 40)")
     p.add_argument("--units", choices=_UNITS, help="unit of the files (default: metres)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--registration", choices=("global", "incremental"), default="global",
+                   help="global: verified hypotheses for every pair of views, then a consensus "
+                        "(default; robust on near-symmetric objects); incremental: one view at a "
+                        "time against the model grown so far (faster)")
     p.add_argument("--no-colour", action="store_true", help="ignore the files' colours")
     p.set_defaults(func=run)
 
@@ -36,7 +40,7 @@ def run(args: argparse.Namespace) -> int:
     if args.voxel is not None and not args.voxel > 0:
         raise ValueError(f"--voxel must be > 0 metres, got {args.voxel}")
     clouds = [io.read_point_cloud(path, units=args.units) for path in args.views]
-    result = visual.learn_model(clouds, voxel=args.voxel, seed=args.seed,
+    result = visual.learn_model(clouds, voxel=args.voxel, seed=args.seed, registration=args.registration,
                                 appearance=False if args.no_colour else None)
     path = result.model.save(args.out)
     print(f"{len(result.order)} of {len(clouds)} views fused, voxel {result.voxel * 1e3:.2f} mm, "
