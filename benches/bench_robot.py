@@ -27,7 +27,7 @@ from tqdm import tqdm
 
 import graspdens as gd
 from graspdens.conventions import matrix_from_quat
-from graspdens.learning.robot import RobotScenario
+from graspdens.learning.robot import REHEARSE, RobotScenario
 
 OBJECTS = ("mug", "goblet", "wine_glass", "teapot")
 #: Objects of revolution: their yaw about the axis is unobservable and irrelevant.
@@ -74,7 +74,8 @@ def axis_error(a, b) -> float:
 def run_object(obj, density, args) -> dict:
     drop_options = {} if args.tilt is None else {"tilt": math.radians(args.tilt)}
     robot = RobotScenario(obj, candidates=args.candidates, chains=args.chains, drop_options=drop_options,
-                          symmetric=obj in SYMMETRIC and args.symmetric)
+                          symmetric=obj in SYMMETRIC and args.symmetric,
+                          rehearse=REHEARSE if args.rehearse is None else args.rehearse)
     rows = {}
     for given in (True, False):
         ok, rej, secs, perr, rerr, aerr, upright, feasible = [], {}, [], [], [], [], [], []
@@ -110,7 +111,8 @@ def run_object(obj, density, args) -> dict:
             "pose_median_axis_deg": float(np.degrees(np.median(aerr))),
             "landed_upright": float(np.mean(upright)),
         }
-    return {"object": obj, "pose_prior": robot.pose_prior, "tilt_deg": args.tilt, **rows}
+    return {"object": obj, "pose_prior": robot.pose_prior, "tilt_deg": args.tilt, "rehearse": robot.rehearse,
+            "choice_uncertainty": robot.choice_uncertainty, **rows}
 
 
 def main(argv=None) -> int:
@@ -129,6 +131,9 @@ def main(argv=None) -> int:
     p.add_argument("--workers", type=int, default=2, help="workers for learning a missing density")
     p.add_argument("--json", type=Path)
     p.add_argument("--verbose", action="store_true")
+    p.add_argument("--rehearse", type=int, default=None, metavar="K",
+                   help="candidates rehearsed on the believed scene before executing (default: "
+                        "RobotScenario's; 0: none)")
     p.add_argument("--symmetric", action="store_true",
                    help="average the choice over the yaw of objects of revolution (goblet, wine glass); "
                         "measured: wine glass 73 %% / 96 %%, no better than without (docs/robot.md)")

@@ -44,6 +44,10 @@ def add_parser(subparsers) -> None:
                    default=None,
                    help="pose-error kernel of the choice: the grasp maximises the density smoothed by "
                         "it (default 0.003 0.04; 0 0 = the density's own maximum; docs/robot.md)")
+    p.add_argument("--rehearse", type=int, default=None, metavar="K",
+                   help="simulate the K best feasible grasps on the believed scene under small planar "
+                        "pose errors and execute the most robust (default 8; 0 = no rehearsal; "
+                        "docs/robot.md)")
     p.add_argument("--prior", choices=("upright", "plane", "none"), default="upright",
                    help="support prior of the pose estimate: the object stands on its base on the "
                         "table (upright, default, as `graspdens scene` drops it), rests on the "
@@ -108,10 +112,11 @@ def _grasp(args) -> int:
         raise ValueError(f"--scene {args.scene}: {len(points)} points, too few to find an object")
     if args.chains < 1 or args.chains > 256:
         raise ValueError(f"--chains must be within [1, 256], got {args.chains}")
-    from .robot import CHOICE_UNCERTAINTY
+    from .robot import CHOICE_UNCERTAINTY, REHEARSE
     uncertainty = CHOICE_UNCERTAINTY if args.choice_uncertainty is None else tuple(args.choice_uncertainty)
     robot = RobotScenario(args.object, candidates=args.candidates, chains=args.chains, pose_prior=args.prior,
-                          choice_uncertainty=uncertainty)
+                          choice_uncertainty=uncertainty,
+                          rehearse=REHEARSE if args.rehearse is None else args.rehearse)
     table = IDENTITY_POSE
     if args.table == "auto":
         n, d, _ = visual.segment_plane(points, 2 * robot.voxel, seed=args.seed)
@@ -134,6 +139,10 @@ def _grasp(args) -> int:
         "feasible": choice.feasible,
         "rejections": rejections,
         "choice_uncertainty": list(robot.choice_uncertainty) if robot.choice_uncertainty else None,
+        "rehearsal": None if choice.rehearsal is None else {
+            "candidates": len(choice.rehearsal.successes), "draws": choice.rehearsal.draws,
+            "error": list(robot.rehearsal_error), "successes": choice.rehearsal.successes.tolist(),
+            "chosen": choice.rehearsal.chosen},
         "table_pose": np.asarray(table).tolist(),
         "pose_score": est.search.score,
         "pose_verification": est.verification,

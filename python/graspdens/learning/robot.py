@@ -44,9 +44,11 @@ from ..grasp.objects import load_object
 from ..grasp.simulator import GraspSimulator, TrialResult
 from .drop import DEFAULT_TILT, DropResult, drop_object
 from .reach import ReachModel, feasible_grasps
+from .rehearsal import REHEARSAL_DRAWS, REHEARSAL_ERROR, Rehearsal, check_rehearsal
+from .rehearsal import rehearse as rehearse_grasps
 
 __all__ = ["RobotScenario", "RobotAttempt", "GraspChoice", "Perception", "NO_FEASIBLE_GRASP", "NEAR_FAILED",
-           "CHOICE_UNCERTAINTY", "choose_grasp", "near_any"]
+           "CHOICE_UNCERTAINTY", "REHEARSE", "choose_grasp", "near_any"]
 
 #: ``RobotAttempt.reason`` when every candidate was rejected (no trial is run).
 NO_FEASIBLE_GRASP = "no feasible grasp"
@@ -61,6 +63,10 @@ NEAR_FAILED = "near a failed grasp"
 #: density (150 choices, true pose), 84 % → 94 % exact and 74 % → 91 % under a 0.3 mm / random
 #: yaw perturbation; 3–5 mm / 0.04–0.06 rad is a plateau, 8 mm / 0.1 rad starts to lose.
 CHOICE_UNCERTAINTY = (0.003, 0.04)
+
+#: Candidates rehearsed by default in the robot scenario (:class:`RobotScenario`, the grasp CLI);
+#: :func:`choose_grasp` itself does not rehearse unless asked. See docs/robot.md.
+REHEARSE = 0
 
 #: Default exclusion radius around a failed grasp: 1 cm and 0.2 rad (about the learned
 #: densities' kernel widths, so that the next choice is a genuinely different grasp).
@@ -84,7 +90,8 @@ class GraspChoice:
 
     ``grasp_world`` ``(7,)`` hand → world (NaN if nothing was feasible); ``log_density`` its
     normalised aligned log density (−inf if none); ``candidates`` drawn; ``feasible`` how many
-    passed; ``rejections`` count per reason (:data:`~graspdens.learning.reach.REJECTIONS`).
+    passed; ``rejections`` count per reason (:data:`~graspdens.learning.reach.REJECTIONS`);
+    ``rehearsal`` what rehearsing the best candidates found (:mod:`.rehearsal`), when asked.
     """
 
     grasp_world: np.ndarray
@@ -92,6 +99,7 @@ class GraspChoice:
     candidates: int
     feasible: int
     rejections: dict
+    rehearsal: Rehearsal | None = None
 
     @property
     def found(self) -> bool:
@@ -151,7 +159,8 @@ def near_any(grasps, others, position: float, orientation: float) -> np.ndarray:
 def choose_grasp(density, object_pose, *, obj, reach: ReachModel, candidates: int = 1000,
                  seed: int = 0, table_world=IDENTITY_POSE, simulator_options=None,
                  exclude=None, exclusion=EXCLUSION,
-                 uncertainty=CHOICE_UNCERTAINTY, symmetric: bool = False) -> GraspChoice:
+                 uncertainty=CHOICE_UNCERTAINTY, symmetric: bool = False,
+                 rehearse: int = 0, rehearsal_error=REHEARSAL_ERROR) -> GraspChoice:
     """Steps 4–6 of the module doc: the most likely achievable grasp given ``object_pose``.
 
     Candidates are drawn from the aligned density; the choice maximises, among the feasible
@@ -172,6 +181,11 @@ def choose_grasp(density, object_pose, *, obj, reach: ReachModel, candidates: in
     collision test. ``exclude`` ``(m, 7)`` hand → world grasps already tried and failed on
     the object where it lies: candidates within ``exclusion = (metres, radians)`` of one of
     them are rejected first, as :data:`NEAR_FAILED` (the key appears only with ``exclude``).
+
+    ``rehearse = k > 0``: the ``k`` best-scoring feasible candidates are simulated on the
+    believed scene under :data:`~graspdens.learning.rehearsal.REHEARSAL_DRAWS` planar pose
+    errors of ``rehearsal_error = (σ_t m, σ_r rad)`` and the one with the most rehearsed
+    successes is chosen (:mod:`graspdens.learning.rehearsal`); ``0`` (default) does not.
     """
     from ..density import SE3Density
 
@@ -183,6 +197,7 @@ def choose_grasp(density, object_pose, *, obj, reach: ReachModel, candidates: in
     pose = as_pose(object_pose, "object_pose")
     uncertainty = check_uncertainty(uncertainty)      # before any draw or collision test
     symmetric = check_flag(symmetric, "symmetric")
+    k_rehearse, rehearsal_error = check_rehearsal(rehearse, rehearsal_error)
     table_world = as_pose(table_world, "table_world")
     aligned = density.transformed(pose)
     g = aligned.sample(int(candidates), seed=seed)
@@ -202,8 +217,15 @@ def choose_grasp(density, object_pose, *, obj, reach: ReachModel, candidates: in
         score = _yaw_averaged(_smoothed(density, uncertainty), compose_poses(invert_pose(pose)[None, :], g[idx]))
     else:
         score = log_density(_smoothed(aligned, uncertainty), g[idx])
-    best = idx[int(np.argmax(score))]
-    return GraspChoice(g[best], float(log_density(aligned, g[best][None])[0]), len(g), len(idx), counts)
+    if k_rehearse:
+        top = idx[np.argsort(-score, kind="stable")[:k_rehearse]]
+        tried = rehearse_grasps(sim, g[top], pose, table_world, error=rehearsal_error,
+                                draws=REHEARSAL_DRAWS, seed=seed)
+        best = top[tried.chosen]
+    else:
+        tried, best = None, idx[int(np.argmax(score))]
+    return GraspChoice(g[best], float(log_density(aligned, g[best][None])[0]), len(g), len(idx), counts,
+                       tried)
 
 
 def check_flag(value, name: str) -> bool:
@@ -267,6 +289,9 @@ class RobotScenario:
     default :data:`CHOICE_UNCERTAINTY`, ``None`` for plain maximum likelihood);
     ``symmetric`` the object is a solid of revolution about its +z axis (its estimated yaw is
     arbitrary: the choice averages over it, :func:`choose_grasp`);
+    ``rehearse`` how many of the best feasible candidates are rehearsed on the believed scene
+    under planar pose errors of ``rehearsal_error`` before one is executed (0: none;
+    :mod:`graspdens.learning.rehearsal`);
     ``pose_prior`` the support prior of the pose estimate
     (:data:`~graspdens.learning.support.SUPPORT_PRIORS`, or ``"auto"``: ``"upright"`` when the
     drop's release tilt is at most :data:`UPRIGHT_TILT` — such drops settle on the base — else
@@ -276,7 +301,8 @@ class RobotScenario:
     def __init__(self, obj, *, reach: ReachModel | None = None, candidates: int = 1000,
                  chains: int = 8, scene_options: dict | None = None, drop_options: dict | None = None,
                  simulator_options: dict | None = None, pose_prior: str = "auto",
-                 choice_uncertainty=CHOICE_UNCERTAINTY, symmetric: bool = False):
+                 choice_uncertainty=CHOICE_UNCERTAINTY, symmetric: bool = False,
+                 rehearse: int = REHEARSE, rehearsal_error=REHEARSAL_ERROR):
         from .. import visual
         from .support import SUPPORT_PRIORS
 
@@ -288,6 +314,7 @@ class RobotScenario:
         self.chains = chains
         self.choice_uncertainty = check_uncertainty(choice_uncertainty)
         self.symmetric = check_flag(symmetric, "symmetric")
+        self.rehearse, self.rehearsal_error = check_rehearsal(rehearse, rehearsal_error)
         self.scene_options = {**SCENE_OPTIONS, **(scene_options or {})}
         self.drop_options = dict(drop_options or {})
         self.simulator_options = dict(simulator_options or {})
@@ -341,7 +368,8 @@ class RobotScenario:
                             candidates=self.candidates, seed=seed, table_world=table_world,
                             simulator_options=self.simulator_options, exclude=exclude,
                             exclusion=exclusion, uncertainty=self.choice_uncertainty,
-                            symmetric=self.symmetric)
+                            symmetric=self.symmetric, rehearse=self.rehearse,
+                            rehearsal_error=self.rehearsal_error)
 
     def execute(self, grasp_world, true_pose) -> tuple[TrialResult, np.ndarray]:
         """The trial in the true object frame: ``(result, grasp_object)``."""

@@ -112,6 +112,7 @@ def _config(robot: RobotScenario, density, seed, pose_given, learn, tries_per_dr
             "chains": int(robot.chains), "pose_prior": robot.pose_prior,
             "choice_uncertainty": None if robot.choice_uncertainty is None else list(robot.choice_uncertainty),
             "symmetric": robot.symmetric,
+            "rehearse": robot.rehearse, "rehearsal_error": list(robot.rehearsal_error),
             "reach": {"max_tilt": r.max_tilt, "base": list(map(float, r.base)), "min_reach": r.min_reach,
                       "max_reach": r.max_reach},
             "drop_options": {k: (list(v) if isinstance(v, tuple) else v) for k, v in robot.drop_options.items()},
