@@ -186,7 +186,7 @@ pub(crate) fn gaussian_prefiltered<O: Orientation>(
                 let a = dot.abs().min(1.0);
                 e[j] = -d2 * inv - kappa * (1.0 - a);
             }
-            if e.iter().all(|&ej| !(ej >= threshold)) {
+            if !e.iter().any(|&ej| ej >= threshold) {
                 continue;
             }
             for (j, &ej) in e.iter().enumerate() {
