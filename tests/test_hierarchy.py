@@ -217,7 +217,11 @@ def test_visibility_score_penalises_what_the_sensor_should_have_seen(flat):
     lifted[2] += 0.03
     poses = np.vstack([TRUE_POSE, lifted])
     v = pose_verification(flat, scene, poses)
-    k_true, k_lifted = (v - inf._visibility_scores(flat, view, index, poses, v, 1.0))
+    # One pose per call: the ranking skips poses whose V cannot beat the best score found.
+    k_true, k_lifted = (v[i] - inf._visibility_scores(flat, view, index, poses[i:i + 1], v[i:i + 1], 1.0)[0]
+                        for i in range(2))
+    ranked = inf._visibility_scores(flat, view, index, poses, v, 1.0)
+    assert ranked[0] == pytest.approx(v[0] - k_true) and ranked[0] > ranked[1]
     assert k_true < 0.05  # noise of the explanation test at the silhouette only
     assert k_lifted > 0.25 and k_lifted > 10 * k_true
     assert view.free_fraction(flat.positions, lifted[None])[0] > 0.2

@@ -217,14 +217,24 @@ def _view(scene: R3S2Density, viewpoint) -> RangeView | None:
 
 def _visibility_scores(flat, view, index, poses, coverage, weight):
     """``V − λ K`` per pose: the segment coverage ``V`` less ``λ`` times the fraction ``K`` of
-    the model that the view predicts visible at the pose (self-visible, not behind a return)
-    but that the scene does not explain."""
-    pts = flat.particles[:, :3]
-    out = np.empty(len(poses))
-    for i, x in enumerate(poses):
+    the model (thinned to :data:`VISIBILITY_POINTS`) that the view predicts visible at the pose
+    (self-visible, not behind a return) but that the scene does not explain.
+
+    Since ``V − λK ≤ V``, poses are visited by decreasing ``V`` and the visit stops at the first
+    whose ``V`` is below the best score found: the best pose is exact, and the poses not visited
+    keep the lower bound ``V − λ`` (``K ≤ 1``)."""
+    particles = _thinned(flat, VISIBILITY_POINTS).particles
+    pts = particles[:, :3]
+    out = np.asarray(coverage, dtype=np.float64) - weight
+    best = -np.inf
+    for i in np.argsort(-np.asarray(coverage), kind="stable"):
+        if coverage[i] < best:
+            break
+        x = poses[i]
         moved = pts @ matrix_from_quat(x[3:]).T + x[:3]
-        unexplained = view.predicted_visible(moved) & ~index.explained(flat.particles, x)
+        unexplained = view.predicted_visible(moved) & ~index.explained(particles, x)
         out[i] = coverage[i] - weight * float(unexplained.mean())
+        best = max(best, out[i])
     return out
 
 
