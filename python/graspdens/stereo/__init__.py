@@ -1,9 +1,11 @@
 """Edges from a stereo pair (thesis Chapter 3's sparse-stereo input).
 
 * :mod:`.render` — rectified stereo pairs of coloured meshes rendered offscreen with MuJoCo;
-* :mod:`.edges` — image edges with sub-pixel position, 2-D orientation and side colours;
+* :mod:`.edges` — image edges with sub-pixel position, 2-D orientation and side colours, and
+  their runs straightened into local lines;
 * :mod:`.reconstruct` — matching along rectified rows, triangulation, 3-D edge segments with
   the colours on both sides, written as files :func:`graspdens.io.read_segments` reads;
+* :mod:`.flat` — edges along the rows (no disparity) lifted through the corners they run between;
 * :mod:`.colour` — one-sided colour edges, so that silhouettes count in coloured pose scores;
 * :mod:`.synthetic` — coloured polyhedra, tabletop scenes and their true edges.
 

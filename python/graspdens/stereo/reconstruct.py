@@ -5,8 +5,13 @@ right edge crossing the same row ``v``. Each right edge pixel ``(u', v')`` with 
 ``(t_u, t_v)`` is extended along its tangent to the left pixel's row, crossing it at
 ``u' + (v − v') t_u / t_v`` — exact sub-pixel disparity also on slanted edges. Candidates come
 from rows ``v − 1 … v + 1``, with disparity in ``[d_min, d_max]`` pixels, tangents within
-``max_angle`` of each other, and both tangents at least ``min_slant`` from the rows: an edge
-along the epipolar line has no defined disparity. The cost of a candidate is the RGB distance
+``max_angle`` of each other. A pixel at least ``min_slant`` (20°) from the rows uses its own
+position and tangent; one between ``min_line_slant`` (2°) and ``min_slant`` those of the
+straight line through its run (:func:`.edges.straightened`, ``line_radius`` pixels), and may be
+extended along it that far: on an edge at ``θ`` from the rows, position errors grow by
+``1 / sin θ`` along the row and tangent errors by ``1 / sin² θ``, which single pixels cannot
+afford. Edges closer still to the rows have no defined disparity (:mod:`.flat` lifts them
+through their corners instead). The cost of a candidate is the RGB distance
 between the two edges' side colours (the same dark → bright sign in both images,
 :mod:`.edges`); the cheapest wins if its cost is below ``max_colour`` and the runner-up (at
 another disparity) costs clearly more (``uniqueness``). A left-right check keeps only matches
@@ -19,7 +24,8 @@ point ``((u − c_x) Z / f, (v − c_y) Z / f, Z)``. Depth error grows as ``σ_Z
 cells of ``cell`` pixels; in each group the dominant 2-D orientation is kept (points within
 12° of the orientation with most such points), and a 3-D line is fitted by PCA with a 3-MAD
 outlier pass. A segment spans the central 90 % of its points' projections on the line; its
-colours are the median side colours. Output in the left camera frame (OpenCV axes, metres).
+colours are the median side colours. Segments of edges along the rows (:mod:`.flat`) follow.
+Output in the left camera frame (OpenCV axes, metres).
 """
 from __future__ import annotations
 
