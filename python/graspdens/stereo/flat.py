@@ -14,11 +14,13 @@ reconstructed segments whose projected line passes within ``join`` pixels of ``e
 most ``reach`` pixels beyond the segment's ends (edges fade within a few pixels of a corner, and
 segments are cut into cells), and that share a side colour with the run (RGB distance below
 ``max_colour``: a corner joins edges of a common face), the nearest in the image gives the
-depth — the point of the camera ray through ``e`` closest to that segment's 3-D line. A run gets a segment only when both its ends are joined.
+depth — the point of the camera ray through ``e`` closest to that segment's 3-D line. A run
+gets a segment only when both its ends are joined.
 
 What may go wrong: at a T-junction (the edge passes behind an occluder) the occluder's
 silhouette may share a colour and give the wrong depth; the shared-colour test and the
-requirement that both ends be joined keep this rare (measured in ``docs/views.md``).
+requirement that both ends be joined keep this rare; errors of the joined segments carry over
+(``docs/views.md``).
 """
 from __future__ import annotations
 
@@ -133,5 +135,5 @@ def join_flat_runs(ends, run_colours, segments, colours, *, focal: float, cx: fl
             out.append(points)
             out_colours.append(rc.ravel())
             which.append(k)
-    return (np.asarray(out, dtype=np.float64).reshape(-1, 2, 3), np.asarray(out_colours, dtype=np.float64).reshape(-1, 6),
-            np.asarray(which, dtype=np.int64))
+    return (np.asarray(out, dtype=np.float64).reshape(-1, 2, 3),
+            np.asarray(out_colours, dtype=np.float64).reshape(-1, 6), np.asarray(which, dtype=np.int64))
