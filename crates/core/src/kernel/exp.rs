@@ -11,18 +11,22 @@
 //!
 //! **Error bound.** `|r| ≤ ln 2/2 + 2⁻⁴⁰ < 0.3466`.
 //! * Reduction: `k·L_hi` and `x − k·L_hi` are exact (Sterbenz); `k·L_lo` and the last
-//!   subtraction round once each, `|L_lo| < 2⁻³²·ln 2`, so `r` is within `u|r| + 2u·2⁻³²·1022`
-//!   of `x − k ln 2 − k(ln 2 − L_hi − L_lo)` and `|ln 2 − L_hi − L_lo| < 2⁻¹⁰⁸`: the absolute
-//!   error of `r` is below `1.2u` (`u = 2⁻⁵³`), a relative error of `e^r` below `1.2u`.
+//!   subtraction round once each, `|L_lo| < 2⁻³²`, so `r` is within `u|r| + 2u·2⁻³²·1022`
+//!   of `x − k ln 2 + k(ln 2 − L_hi − L_lo)`, and `|ln 2 − L_hi − L_lo| < 2⁻⁸⁵` (half an ulp of
+//!   `L_lo`), times `|k| ≤ 1022` below `2⁻⁷⁵`: the absolute error of `r` is below `1.2u`
+//!   (`u = 2⁻⁵³`), a relative error of `e^r` below `1.2u`.
 //! * Truncation of the series: `|r|¹³/13! · e^{|r|} < 2.4·10⁻¹⁶ ≈ 2.2u`.
-//! * Horner in floating point: each step `p ← 1/j! + r·p` has `|r·p| ≤ 0.35·|p|` with all
-//!   coefficients positive and `|r| < 1`, so the rounding errors of the 24 operations, each at
-//!   most `u` times a partial value bounded by `e^{|r|} ≤ 1.42` (and shrinking geometrically
-//!   down the recurrence), add up to under `2u · e^{|r|} / e^{−|r|} < 4u` relative.
+//! * Horner in floating point: step `j` computes `p_j = 1/j! + r·p_{j+1}` with two roundings,
+//!   at most `2u|p_j|`, and that error reaches the result multiplied by `r^j`. With
+//!   `|p_j| ≤ Σ_{i≥j} |r|^{i−j}/i!`: `|p₀| ≤ e^{|r|}` (one rounding, the last addition),
+//!   `|p₁||r| ≤ e^{|r|} − 1 < 0.42`, `|p₂|r²| < 0.064`, … — in all under
+//!   `u e^{|r|} + 2u(0.42 + 0.064 + 0.008 + …) < 2.5u`, i.e. below `3.6u` relative to
+//!   `e^r ≥ e^{−|r|} > 0.707`.
 //! * Scaling by `2^k` and the final product are exact.
 //!
-//! Together `|exp_kept(x) − e^x| ≤ 8u·e^x < EXP_REL_ERROR = 1e-15 · e^x` (measured worst over
-//! 10⁶ points against the system `exp`: see the test, ≈ 2u).
+//! Together (1.2u + 2.2u + 3.6u, and products of `1 + δ` factors) `|exp_kept(x) − e^x| ≤ 8u·e^x
+//! < EXP_REL_ERROR = 1e-15 · e^x`; measured worst over 1.1·10⁶ points against the system `exp`:
+//! 4.7·10⁻¹⁶ ≈ 4.2u (the test).
 
 /// Below this exponent `exp_kept` returns 0 (`e^{−708} ≈ 3.3·10⁻³⁰⁸`, the smallest power of
 /// two built directly in the exponent bits is `2⁻¹⁰²²`).
