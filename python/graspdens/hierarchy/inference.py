@@ -38,8 +38,8 @@ object pose, ``F_k`` part ``k``'s frame in the object.
    ``flat_evidence=True`` (default) the flat search's candidates (already polished) join them —
    the one-part model's own evidence at the root. Every candidate gets the full model's segment
    coverage ``V`` (the flat search's criterion); with a ``viewpoint`` they are ranked by
-   ``V − λ K`` (``λ = contradiction_weight = 1``: a point the sensor should have seen but that
-   is not there costs what an explained point earns), ``K`` the fraction of the model
+   ``V − λ K`` (``λ = contradiction_weight = 0.25``, chosen on 32 extreme benchmark scenes:
+   ``docs/hierarchy.md``), ``K`` the fraction of the model
    that the view predicts visible at the pose (facing the sensor unhidden by the model itself,
    not behind a scene return) but that the scene does not explain: a pose is judged on what
    the sensor should have seen of it, which is fair to a heavily occluded object and not to a
@@ -323,7 +323,7 @@ def estimate_pose_hierarchical(model: HierarchicalModel, scene: R3S2Density, *, 
                                anchors: int = 250, per_part: int = 24, floor: float = DEFAULT_FLOOR,
                                flat_evidence: bool = True, icp_iterations: int = 10,
                                visible_threshold: float = VISIBLE_THRESHOLD, ranking: str = "visibility",
-                               contradiction_weight: float = 1.0, polish: int = 8,
+                               contradiction_weight: float = 0.25, polish: int = 8,
                                **flat_settings) -> HierarchicalPoseEstimate:
     """Object pose of a :class:`HierarchicalModel` in ``scene`` by belief propagation (module
     docstring). ``anchors``: scene particles the leaf votes start from; ``per_part``: belief
