@@ -27,6 +27,7 @@ from tqdm import tqdm
 
 import graspdens as gd
 from graspdens.conventions import matrix_from_quat
+from graspdens.learning.rehearsal import REHEARSAL_ERROR, REHEARSAL_ERROR_REVOLUTION
 from graspdens.learning.robot import REHEARSE, RobotScenario
 
 OBJECTS = ("mug", "goblet", "wine_glass", "teapot")
@@ -75,7 +76,9 @@ def run_object(obj, density, args) -> dict:
     drop_options = {} if args.tilt is None else {"tilt": math.radians(args.tilt)}
     robot = RobotScenario(obj, candidates=args.candidates, chains=args.chains, drop_options=drop_options,
                           symmetric=obj in SYMMETRIC and args.symmetric,
-                          rehearse=REHEARSE if args.rehearse is None else args.rehearse)
+                          rehearse=REHEARSE if args.rehearse is None else args.rehearse,
+                          # The estimated yaw of a solid of revolution is arbitrary: rehearse any.
+                          rehearsal_error=REHEARSAL_ERROR_REVOLUTION if obj in SYMMETRIC else REHEARSAL_ERROR)
     rows = {}
     for given in (True, False):
         ok, rej, secs, perr, rerr, aerr, upright, feasible = [], {}, [], [], [], [], [], []
@@ -112,7 +115,7 @@ def run_object(obj, density, args) -> dict:
             "landed_upright": float(np.mean(upright)),
         }
     return {"object": obj, "pose_prior": robot.pose_prior, "tilt_deg": args.tilt, "rehearse": robot.rehearse,
-            "choice_uncertainty": robot.choice_uncertainty, **rows}
+            "rehearsal_error": robot.rehearsal_error, "choice_uncertainty": robot.choice_uncertainty, **rows}
 
 
 def main(argv=None) -> int:

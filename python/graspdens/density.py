@@ -8,8 +8,9 @@ angle (Nuklei's convention).
 
 Evaluation: ``method="linear"`` sums every kernel exactly; ``"kdtree"`` visits only particles
 within ``cutoff · σ_t`` and drops kernels whose exponent is below ``−cutoff²/2`` (Eq. 2.21), which
-under-estimates the unnormalised density by at most :attr:`truncation_bound` ``= 2 e^{−cutoff²/2}``
-(weights sum to one); ``"auto"`` (default) uses the tree from 64 particles on.
+under-estimates the unnormalised density by at most :attr:`truncation_bound`
+``= 2 e^{−cutoff²/2} + 2·10⁻¹⁵`` (weights sum to one; the second term bounds the vectorised
+exponential's rounding); ``"auto"`` (default) uses the tree from 64 particles on.
 
 Appearance (R³×S² only, optional): ``appearance=`` gives each particle a colour pair
 ``(c₁, c₂)`` — RGB floats in [0, 1], ``(n, 6)``, or one surface colour ``(n, 3)`` stored as

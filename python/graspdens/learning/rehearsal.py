@@ -30,14 +30,19 @@ import numpy as np
 
 from ..conventions import compose_poses, invert_pose, matrix_from_quat, quat_from_axis_angle
 
-__all__ = ["REHEARSAL_ERROR", "REHEARSAL_DRAWS", "Rehearsal", "planar_errors", "rehearse",
+__all__ = ["REHEARSAL_ERROR", "REHEARSAL_ERROR_REVOLUTION", "REHEARSAL_DRAWS", "Rehearsal", "planar_errors", "rehearse",
            "check_rehearsal"]
 
 #: Planar pose error rehearsed: σ_t 1 mm per in-plane axis, σ_r 0.02 rad (1.1°) of yaw —
 #: about three times the median error of the tabletop estimates (docs/robot.md).
 REHEARSAL_ERROR = (0.001, 0.02)
+#: The same for an upright solid of revolution, whose estimated yaw is arbitrary: σ_r = π, a
+#: wrapped normal within 1 % of uniform on the circle (circular variance 1 − e^(−π²/2) = 0.993).
+#: The simulated parts are symmetric only under turns by 22.5° (:mod:`graspdens.grasp.revolution`)
+#: and their facet normals, which decide ε, differ in between.
+REHEARSAL_ERROR_REVOLUTION = (0.001, math.pi)
 #: Error draws per rehearsed candidate (the first is the estimate itself).
-REHEARSAL_DRAWS = 8
+REHEARSAL_DRAWS = 16
 
 
 @dataclass(frozen=True)
