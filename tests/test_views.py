@@ -221,3 +221,22 @@ def test_free_space_counts_points_a_sensor_saw_through_or_past():
     assert free_space(view, eye, outside, voxel) == 0.0
     both = np.vstack([in_front, behind, in_hole, outside])
     assert free_space(view, eye, both, voxel) == pytest.approx(2 / 3)   # the outside one is not judged
+
+
+def test_global_registration_places_handle_views_of_a_mug():
+    """Three views of the built-in mug that all see its handle: the cylinder fits itself at
+    any turn, only the handle (and the free space around it) decides; the global registration
+    must recover the true turns (incremental registration, measured: view 1 rejected after a
+    half-turned placement)."""
+    from graspdens.grasp.objects import load_object
+
+    mug = load_object("mug").trimesh()
+    dirs = np.array([[0.19, -0.2, 0.96], [0.16, -0.82, 0.55], [0.88, -0.43, 0.23]])
+    views = mesh_views(mug, 3, seed=0, intrinsics=QVGA, directions=dirs)
+    voxel = 0.126 / 40
+    result = learn_model([v.points for v in views], voxel=voxel, seed=0, chains=4, turns=12)
+    assert result.rejected == []
+    truth = relative_poses(views)
+    assert np.degrees(rotation_distance(result.poses[:, 3:], truth[:, 3:])).max() < 2.0
+    hyps = result.info["pair_hypotheses"]
+    assert set(hyps) == {(0, 1), (0, 2), (1, 2)}
