@@ -62,13 +62,19 @@ def check_rehearsal(rehearse, error) -> tuple[int, tuple[float, float]]:
     if isinstance(rehearse, bool) or not isinstance(rehearse, (int, np.integer)) or not 0 <= rehearse <= 1000:
         raise ValueError(f"rehearse must be an int within [0, 1000] (candidates rehearsed; 0: none), "
                          f"got {rehearse!r}")
+    return int(rehearse), check_error_pair(error, "rehearsal_error")
+
+
+def check_error_pair(value, name: str, expected: str = "a pair (metres, radians)") -> tuple[float, float]:
+    """``(σ_t m, σ_r rad)`` of finite numbers ≥ 0 with σ_r ≤ π; TypeError / ValueError naming
+    ``name`` otherwise (``expected`` describes the accepted values in the TypeError)."""
     try:
-        st, sr = (float(v) for v in error)
+        st, sr = (float(v) for v in value)
     except (TypeError, ValueError):
-        raise TypeError(f"rehearsal_error must be a pair (metres, radians), got {error!r}") from None
+        raise TypeError(f"{name} must be {expected}, got {value!r}") from None
     if not (math.isfinite(st) and math.isfinite(sr) and st >= 0 and 0 <= sr <= math.pi):
-        raise ValueError(f"rehearsal_error must be (σ_t ≥ 0 m, 0 ≤ σ_r ≤ π rad), got ({st}, {sr})")
-    return int(rehearse), (st, sr)
+        raise ValueError(f"{name} must be (σ_t ≥ 0 m, 0 ≤ σ_r ≤ π rad), got ({st}, {sr})")
+    return st, sr
 
 
 def planar_errors(object_pose, table_world, error, draws: int, seed: int) -> np.ndarray:

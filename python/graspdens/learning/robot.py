@@ -44,7 +44,7 @@ from ..grasp.objects import load_object
 from ..grasp.simulator import GraspSimulator, TrialResult
 from .drop import DEFAULT_TILT, DropResult, drop_object
 from .reach import ReachModel, feasible_grasps
-from .rehearsal import REHEARSAL_DRAWS, REHEARSAL_ERROR, Rehearsal, check_rehearsal
+from .rehearsal import REHEARSAL_DRAWS, REHEARSAL_ERROR, Rehearsal, check_error_pair, check_rehearsal
 from .rehearsal import rehearse as rehearse_grasps
 
 __all__ = ["RobotScenario", "RobotAttempt", "GraspChoice", "Perception", "NO_FEASIBLE_GRASP", "NEAR_FAILED",
@@ -239,13 +239,7 @@ def check_uncertainty(uncertainty) -> tuple[float, float] | None:
     """``None`` or a pair ``(σ_t m, σ_r rad)`` of finite numbers ≥ 0 (σ_r ≤ π)."""
     if uncertainty is None:
         return None
-    try:
-        st, sr = (float(v) for v in uncertainty)
-    except (TypeError, ValueError):
-        raise TypeError(f"uncertainty must be None or a pair (metres, radians), got {uncertainty!r}") from None
-    if not (math.isfinite(st) and math.isfinite(sr) and st >= 0 and 0 <= sr <= math.pi):
-        raise ValueError(f"uncertainty must be (σ_t ≥ 0 m, 0 ≤ σ_r ≤ π rad), got ({st}, {sr})")
-    return st, sr
+    return check_error_pair(uncertainty, "uncertainty", "None or a pair (metres, radians)")
 
 
 #: Turns about the axis of an object of revolution averaged by a symmetric choice (5° apart:
