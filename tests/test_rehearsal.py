@@ -67,6 +67,14 @@ class _Oracle:
         return [_Result(bool(x < self.radius), float(max(0.0, 0.1 - x))) for x in d]
 
 
+def test_rehearse_refuses_empty_sets_and_bad_draw_counts():
+    with pytest.raises(ValueError, match="at least one grasp"):
+        rehearse(_Oracle(0.01), np.zeros((0, 7)), IDENTITY, IDENTITY)
+    for bad in (0, 2.5, True, 10**6):
+        with pytest.raises(ValueError, match="draws"):
+            rehearse(_Oracle(0.01), IDENTITY[None], IDENTITY, IDENTITY, draws=bad)
+
+
 def test_rehearsal_picks_the_most_robust_candidate():
     oracle = _Oracle(radius=0.002)
     pose = np.r_[[0.2, 0.1, 0.0], 1.0, 0, 0, 0]
@@ -130,6 +138,9 @@ def test_choose_grasp_rehearses_the_best_feasible_candidates(mug_and_good_densit
     (4, (0.001, -0.1), ValueError, "rehearsal_error"),
 ])
 def test_bad_rehearsal_settings_are_named(k, error, exc, match):
+    if k == 4:
+        with pytest.raises(exc, match="error"):
+            rehearse(_Oracle(0.01), IDENTITY[None], IDENTITY, IDENTITY, error=error)
     with pytest.raises(exc, match=match):
         check_rehearsal(k, error)
     with pytest.raises(exc, match=match):

@@ -31,7 +31,7 @@ import numpy as np
 from ..conventions import compose_poses, invert_pose, matrix_from_quat, quat_from_axis_angle
 
 __all__ = ["REHEARSAL_ERROR", "REHEARSAL_ERROR_REVOLUTION", "REHEARSAL_DRAWS", "Rehearsal", "planar_errors", "rehearse",
-           "check_rehearsal"]
+           "check_rehearsal", "check_error_pair"]
 
 #: Planar pose error rehearsed: σ_t 1 mm per in-plane axis, σ_r 0.02 rad (1.1°) of yaw —
 #: about three times the median error of the tabletop estimates (docs/robot.md).
@@ -98,6 +98,11 @@ def rehearse(simulator, grasps_world, object_pose, table_world, *, error=REHEARS
     of the believed ``object_pose``; ``simulator`` holds the believed table in the object frame."""
     g = np.asarray(grasps_world, dtype=np.float64).reshape(-1, 7)
     k = len(g)
+    if k == 0:
+        raise ValueError("rehearse needs at least one grasp, got an empty set")
+    if isinstance(draws, bool) or not isinstance(draws, (int, np.integer)) or not 1 <= draws <= 10_000:
+        raise ValueError(f"draws must be an int within [1, 10000], got {draws!r}")
+    error = check_error_pair(error, "error")
     errors = planar_errors(object_pose, table_world, error, draws, seed)
     believed = compose_poses(errors, np.broadcast_to(np.asarray(object_pose, np.float64), (draws, 7)))
     inv = invert_pose(believed)                                       # (draws, 7)
