@@ -100,7 +100,7 @@ def test_rerun_does_no_work_and_changes_nothing(tiny_run, monkeypatch, tmp_path)
     def forbidden(*a, **k):
         raise AssertionError("a finished stage ran again")
 
-    for name in ("learn", "generality", "generalized_density", "object_initial_density"):
+    for name in ("learn", "generality", "executed_transfer", "object_initial_density"):
         monkeypatch.setattr(gen_mod, name, forbidden)
     run_generalization(out, workers=2, progress=False, figures=False, **TINY)
     after = _results(out)
@@ -173,6 +173,9 @@ def test_refined_transfer_puts_the_palms_at_the_standoff(tiny_run):
     (dict(seed=-1), "seed"),
     (dict(snap="yes"), "snap"),
     (dict(transfer="icp"), "transfer must be one of thesis, refined"),
+    (dict(selection="oracle"), "selection must be one of generality"),
+    (dict(selection_trials=0), "selection_trials"),
+    (dict(transfer_options={"top": 3}), "transfer_options"),
 ])
 def test_bad_configuration_is_rejected(bad, match):
     with pytest.raises((ValueError, TypeError), match=match):
@@ -193,8 +196,51 @@ def test_command_line(tmp_path, capsys):
     args = ap.parse_args(["experiment", "generalization", "--out", str(tmp_path / "x"), "--parts", "7",
                           "--trials", "900", "--objects", "mug", "goblet"])
     assert (args.parts, args.trials, args.rounds, args.seed) == (7, 900, gen_mod.DEFAULT_ROUNDS, 0)
+    assert (args.selection, args.selection_trials, args.k) == ("generality", 100, 1)  # the thesis' by default
     assert args.func(args) == 2  # two objects: a precise error, no traceback
     assert "at least 3" in capsys.readouterr().err
+
+
+def test_selection_stage_scores_every_candidate_counts_its_trials_and_caches(tiny_run, tmp_path, monkeypatch):
+    # Stage iv with selection = trials_fit on the tiny run's libraries: every candidate gets the
+    # library trials (selection_trials per library object other than its source) and a visual
+    # fit; the best under the criterion is chosen; a rerun reads the cached scores back.
+    from graspdens.learning.parts import LearnedObject
+
+    out = tmp_path / "copy"
+    shutil.copytree(tiny_run.out, out)
+    cfg = GeneralizationConfig(**{**TINY, "selection": "trials_fit", "selection_trials": 8,
+                                  "transfer_options": {"align": dict(n_proposals=150, n_refine=60, refine_rounds=1,
+                                                                     n_correlation=50),
+                                                       "refine": dict(top=8, n_correlation=50)}})
+    runs = tiny_run.runs
+    novel = "mug"
+    library = [LearnedObject(n, runs[n].visual, runs[n].learned.with_bandwidths(position_bandwidth=0.01,
+                                                                               orientation_bandwidth=0.3))
+               for n in OBJECTS if n != novel]
+    kernels = {o.name: (runs[o.name].learned.position_bandwidth, runs[o.name].learned.orientation_bandwidth)
+               for o in library}
+    scores = [dict(s) for s in runs[novel].scores]
+    stage = gen_mod._select(cfg, out, novel, library, runs[novel].candidates, scores, runs[novel].visual, kernels,
+                            2, False)
+    assert stage["criterion"] == "trials_fit"
+    assert stage["library_trials"] == 8 * len(scores)  # three objects: one library object per part
+    for part, rec in zip(runs[novel].candidates, scores):
+        lt = rec["selection"]["library_trials"]
+        assert set(lt) == set(OBJECTS) - {novel, part.source}
+        assert all(o["trials"] == 8 and 0 <= o["successes"] <= 8 for o in lt.values())
+        assert 0.0 <= rec["selection"]["fit"]["coverage"] <= 1.0
+    values = [gen_mod.selection_value(r, "trials_fit") for r in scores]
+    assert gen_mod._selected(scores, 1, "trials_fit") == [int(np.argmax(values))]
+
+    def forbidden(*a, **k):
+        raise AssertionError("a cached selection score was recomputed")
+
+    monkeypatch.setattr(gen_mod, "library_trials", forbidden)
+    monkeypatch.setattr(gen_mod, "visual_fit", forbidden)
+    again = [dict(s) for s in runs[novel].scores]
+    gen_mod._select(cfg, out, novel, library, runs[novel].candidates, again, runs[novel].visual, kernels, 2, False)
+    assert [r["selection"] for r in again] == [r["selection"] for r in scores]
 
 
 def _plane_model(n=400, seed=0):

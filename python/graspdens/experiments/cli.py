@@ -10,7 +10,7 @@ import json
 import sys
 
 from .generalization import (DEFAULT_EVALUATION, DEFAULT_OBJECTS, DEFAULT_PARTS, DEFAULT_ROUNDS, DEFAULT_TRIALS,
-                             TRANSFERS)
+                             SELECTIONS, TRANSFERS)
 
 __all__ = ["add_parser"]
 
@@ -43,6 +43,14 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="stage v: 'thesis' = Eq. 5.4 as written; 'refined' (default, beyond the thesis) = "
                         "upright ICP refinement of the alignment, fine-kernel weights, grasps settled along "
                         "their approach")
+    g.add_argument("--selection", choices=SELECTIONS, default="generality",
+                   help="stage iv's criterion: 'generality' (default, Eq. 5.6, the thesis'); beyond the thesis: "
+                        "'refined' (Eq. 5.6 on the executed transfer), 'trials' (the executed transfer's success "
+                        "simulated on the library objects), 'fit' (visual coverage of the novel object), "
+                        "'trials_fit' (their product)")
+    g.add_argument("--selection-trials", type=int, default=100,
+                   help="library trials per part and library object for --selection trials/trials_fit (default 100)")
+    g.add_argument("--k", type=int, default=1, help="parts mixed in Eq. 5.7 (default 1)")
     g.add_argument("--seed", type=int, default=0)
     g.add_argument("--workers", type=int, default=None, help="trial processes (default: one per core)")
     g.add_argument("--no-progress", action="store_true", help="no progress output")
@@ -52,12 +60,14 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 def run_generalization_command(args) -> int:
     from ..learning.store import RunConfigError
+    from ..learning.selection import selection_value
     from .generalization import run_generalization
 
     try:
         res = run_generalization(args.out, trials=args.trials, rounds=args.rounds, evaluation=args.evaluation,
                                  parts=args.parts, objects=tuple(args.objects), seed=args.seed, snap=args.snap,
-                                 transfer=args.transfer,
+                                 transfer=args.transfer, selection=args.selection,
+                                 selection_trials=args.selection_trials, k=args.k,
                                  workers=args.workers, progress=not args.no_progress)
     except (ValueError, TypeError, FileNotFoundError, NotADirectoryError, RunConfigError, RuntimeError) as exc:
         print(f"graspdens experiment generalization: error: {exc}", file=sys.stderr)
@@ -68,7 +78,8 @@ def run_generalization_command(args) -> int:
         ratio = f"{g['rate'] / v['rate']:.1f}" if v["rate"] > 0 else "inf"
         print(f"{name:<12} {v['successes']:>6}/{v['trials']:<6} {v['rate']:>6.1%}"
               f" {g['successes']:>6}/{g['trials']:<6} {g['rate']:>6.1%} {ratio:>6}  "
-              f"{p['source']}, r = {1e3 * p['radius']:.0f} mm, m = {p['generality']:.3f}")
+              f"{p['source']}, r = {1e3 * p['radius']:.0f} mm, m = {p['generality']:.3f}"
+              f"{'' if o['selection']['criterion'] == 'generality' else ', ' + o['selection']['criterion'] + ' = ' + format(selection_value(p, o['selection']['criterion']), '.3f')}")
     print(json.dumps({"results": str(res.out / "results.json"), "report": str(res.out / "report.md"),
                       "seconds": res.results["seconds"]}))
     return 0

@@ -8,7 +8,9 @@ ii.  leave-one-out: for each *novel* object ``o``, the library ``L = O \\ {o}`` 
      (visual model from the mesh, learned grasp density at the *comparison* bandwidths);
 iii. ``parts`` candidate parts cut from ``L`` (Section 5.3.1), each scored by its generality
      ``m(p, L)`` (Eq. 5.6, ``c = 5``);
-iv.  the part of highest generality (``k = 1``);
+iv.  the part of highest generality (``k = 1``) — or, with ``selection`` other than
+     ``"generality"`` (beyond the thesis), the highest score of another criterion of
+     :mod:`graspdens.learning.selection` (library trials, refined generality, visual fit);
 v.   ``o``'s generalisation-based initial density from it (Eq. 5.7 = Eq. 5.4 with one part), with
      the *execution* bandwidths (the source object's learned kernels); by default (``transfer =
      "refined"``, beyond the thesis) the part's alignment refined by upright ICP and its grasps
@@ -26,6 +28,9 @@ Layout of ``DIR`` (every file written atomically; a rerun skips what exists and 
     <object>/learn/                      exploration from it (a graspdens.learning run directory)
     <object>/parts-<key>/part-NNNN.json  candidate part NNNN of the leave-<object>-out library and
                                          its generality; <key> hashes everything the score depends on
+    <object>/selection-<key>/part-NNNN-<criterion>.json
+                                         the other selection criteria's scores of that part (only
+                                         with selection != generality)
     <object>/generalization_initial.npz  generalisation-based initial density
     <object>/generalization/             exploration from it
     results.json, report.md, figures/    the tables and figures (rewritten by every run)
@@ -48,19 +53,19 @@ import numpy as np
 from ..density import R3S2Density, SE3Density, load_density
 from ..learning.explore import density_fingerprint
 from ..learning.generality import Generality, generality
-from ..learning.generalize import generalized_density
 from ..learning.initial import object_initial_density
 from ..learning.parts import LearnedObject, Part, candidate_parts
 from ..learning.session import learn
 from .._atomic import atomic_write_text
 from ..learning.store import RunConfigError
-from ..learning.transfer import ALIGNMENT_VERSION, DEFAULT_C
+from ..learning.transfer import ALIGNMENT_VERSION, DEFAULT_C, NoAlignmentError
 from ..learning.refine import REFINE_VERSION
-from ..learning.settle import settled_density
+from ..learning.selection import (SELECTIONS, executed_transfer, library_alignments, library_trials,
+                                  refined_alignment_of, refined_generality, selection_value, visual_fit)
 from .snap import snapped_density
 
 __all__ = ["DEFAULT_OBJECTS", "DEFAULT_PARTS", "DEFAULT_TRIALS", "DEFAULT_ROUNDS", "DEFAULT_EVALUATION",
-           "COMPARISON_BANDWIDTHS", "TRANSFERS", "GeneralizationConfig", "GeneralizationResult", "ObjectRun",
+           "COMPARISON_BANDWIDTHS", "SELECTIONS", "TRANSFERS", "GeneralizationConfig", "GeneralizationResult", "ObjectRun",
            "run_generalization"]
 
 DEFAULT_OBJECTS = ("goblet", "mug", "teapot", "wine_glass")
@@ -101,6 +106,14 @@ class GeneralizationConfig:
     fine visual kernels, :func:`~graspdens.learning.refine.refine_alignment` with
     ``upright=True``; then every grasp settled along its approach to 1–4 mm from the surface,
     :func:`~graspdens.learning.settle.settled_density`). It does not change the ranking.
+    ``selection``: stage iv's criterion (:data:`~graspdens.learning.selection.SELECTIONS`):
+    ``"generality"`` (Eq. 5.6, the thesis'), ``"refined"`` (Eq. 5.6 on the executed transfer),
+    ``"trials"`` (the executed transfer's success simulated on the library objects,
+    ``selection_trials`` trials per part and library object — counted in ``results.json``),
+    ``"fit"`` (visual coverage of the novel object) or ``"trials_fit"`` (their product).
+    ``transfer_options``: ``{"align": {...}, "refine": {...}}``, keyword arguments of
+    :func:`~graspdens.learning.transfer.align_part` and :func:`~graspdens.learning.refine.refine_alignment`
+    in stage v and the selection criteria (their sample sizes; empty: the defaults).
     """
 
     objects: tuple[str, ...] = DEFAULT_OBJECTS
@@ -117,6 +130,9 @@ class GeneralizationConfig:
     score_options: Mapping[str, int | float] = field(default_factory=dict)
     snap: bool = False
     transfer: str = "refined"
+    selection: str = "generality"
+    selection_trials: int = 100
+    transfer_options: Mapping[str, Mapping[str, int | float]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         objs = (self.objects,) if isinstance(self.objects, str) else tuple(self.objects)
@@ -126,7 +142,7 @@ class GeneralizationConfig:
         object.__setattr__(self, "objects", objs)
         for name, lo, hi in (("trials", 1, 10_000_000), ("rounds", 1, 1000), ("evaluation", 0, 10_000_000),
                              ("parts", 1, 100_000), ("seed", 0, 2**63 - 1), ("k", 1, 1000),
-                             ("density_particles", 1, 1_000_000)):
+                             ("density_particles", 1, 1_000_000), ("selection_trials", 1, 1_000_000)):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not lo <= v <= hi:
                 raise ValueError(f"{name} must be an integer in [{lo}, {hi}], got {v!r}")
@@ -150,11 +166,17 @@ class GeneralizationConfig:
                 raise ValueError(f"{name} must be (0 < σ_t ≤ 1 m, 0 < σ_r ≤ π rad), got {bw!r}")
             object.__setattr__(self, name, (t, r))
         object.__setattr__(self, "score_options", dict(self.score_options))
+        if not isinstance(self.transfer_options, Mapping) or not set(self.transfer_options) <= {"align", "refine"}:
+            raise ValueError(f"transfer_options must be a mapping with keys 'align' and/or 'refine', "
+                             f"got {self.transfer_options!r}")
+        object.__setattr__(self, "transfer_options", {k: dict(v) for k, v in self.transfer_options.items()})
         if not isinstance(self.snap, (bool, np.bool_)):
             raise TypeError(f"snap must be a bool, got {type(self.snap).__name__}")
         object.__setattr__(self, "snap", bool(self.snap))
         if self.transfer not in TRANSFERS:
             raise ValueError(f"transfer must be one of {', '.join(TRANSFERS)}, got {self.transfer!r}")
+        if self.selection not in SELECTIONS:
+            raise ValueError(f"selection must be one of {', '.join(SELECTIONS)}, got {self.selection!r}")
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -183,6 +205,9 @@ class ObjectRun:
     generalization_initial: SE3Density | None = None
     generalization: dict | None = None
     visual: R3S2Density | None = None
+    #: Stage iv's criterion, its library trials and seconds; the indices of the ``k`` chosen parts.
+    selection: dict = field(default_factory=dict)
+    chosen: list[int] = field(default_factory=list)
 
 
 @dataclass
@@ -317,17 +342,120 @@ def _rank(cfg: GeneralizationConfig, root: Path, novel: str, library: list[Learn
     return parts, scores
 
 
-def _selected(scores: list[dict], k: int) -> list[int]:
-    """Indices of the ``k`` highest generalities (ties: lower index first)."""
-    return sorted(range(len(scores)), key=lambda i: (-scores[i]["generality"], i))[:k]
+#: Which cached components (files ``part-NNNN-<component>.json``) each selection criterion needs.
+_COMPONENTS = {"generality": (), "refined": ("refined",), "trials": ("trials",), "fit": ("fit",),
+               "trials_fit": ("trials", "fit")}
+
+
+class _Simulate:
+    """``simulate(object name, poses) → successes`` for the library trials of stage iv."""
+
+    def __init__(self, workers: int | None):
+        self.workers, self.sims = workers, {}
+
+    def __call__(self, name: str, poses) -> np.ndarray:
+        from ..grasp import GraspSimulator
+
+        if name not in self.sims:
+            self.sims[name] = GraspSimulator(name)
+        return np.array([r.success for r in self.sims[name].trials(poses, workers=self.workers, progress=False)])
+
+
+def _selection_key(cfg: GeneralizationConfig, ranking_folder: str, novel_visual: R3S2Density,
+                   exec_kernels: Mapping[str, tuple[float, float]]) -> str:
+    """Hash of everything the selection scores depend on beyond the ranking's key: the refinement's
+    version, the library trial count, the simulators (collision geometry) of the library objects,
+    the execution kernels and the novel object's visual model."""
+    from ..grasp import GraspSimulator
+    from ..learning.runners import SimulatorRunner
+
+    h = hashlib.sha256()
+    h.update(json.dumps({"ranking": ranking_folder, "refine": REFINE_VERSION, "transfer": cfg.transfer, "trials": cfg.selection_trials,
+                         "transfer_options": cfg.transfer_options,
+                         "kernels": {k: list(v) for k, v in sorted(exec_kernels.items())},
+                         "simulators": {n: SimulatorRunner(GraspSimulator(n)).describe() for n in sorted(exec_kernels)}},
+                        sort_keys=True, default=str).encode())
+    h.update(np.ascontiguousarray(novel_visual.particles).tobytes())
+    return h.hexdigest()[:16]
+
+
+def _selection_scores(cfg: GeneralizationConfig, folder: Path, novel: str, i: int, part: Part,
+                      library: list[LearnedObject], novel_visual: R3S2Density, exec_bw: tuple[float, float],
+                      simulate: _Simulate) -> dict:
+    """The components of part ``i``'s selection scores that ``cfg.selection`` needs, each cached in
+    its own file (a rerun, or another criterion using the same component, reads it back)."""
+    sel_seed = _derived(cfg.seed, _key(novel), 8, i)
+    refined = cfg.transfer == "refined"  # the criteria score the transfer stage v executes
+    out: dict = {}
+    alignments = None
+    for comp in _COMPONENTS[cfg.selection]:
+        path = folder / f"part-{i:04d}-{comp}.json"
+        if path.exists():
+            out.update(json.loads(path.read_text()))
+            continue
+        t0 = time.perf_counter()
+        if comp in ("refined", "trials") and alignments is None:
+            alignments = library_alignments(part, library, c=cfg.c, seed=sel_seed, refined=refined,
+                                            options=cfg.transfer_options)
+        if comp == "refined":
+            rec = {"refined_generality": refined_generality(part, library, c=cfg.c, seed=sel_seed, refined=refined,
+                                                            alignments=alignments).value}
+        elif comp == "trials":
+            lt = library_trials(part, library, simulate, bandwidths=exec_bw, n_trials=cfg.selection_trials, c=cfg.c,
+                                seed=sel_seed, refined=refined, alignments=alignments)
+            rec = {"library_trials": {o.name: {"trials": o.trials, "successes": o.successes} for o in lt}}
+        else:
+            try:
+                al = refined_alignment_of(part, novel_visual, c=cfg.c, seed=_derived(cfg.seed, _key(novel), 5),
+                                          refined=refined, options=cfg.transfer_options)
+                fit = visual_fit(al, novel_visual)
+                rec = {"fit": {"coverage": fit.coverage, "best_coverage": fit.best_coverage,
+                               "residual": None if not math.isfinite(fit.residual) else fit.residual}}
+            except NoAlignmentError:
+                rec = {"fit": {"coverage": 0.0, "best_coverage": 0.0, "residual": None}}
+        rec[f"{comp}_seconds"] = round(time.perf_counter() - t0, 3)
+        atomic_write_text(path, json.dumps(rec, indent=1))
+        out.update(rec)
+    return out
+
+
+def _select(cfg: GeneralizationConfig, root: Path, novel: str, library: list[LearnedObject], parts: list[Part],
+            scores: list[dict], novel_visual: R3S2Density, exec_kernels: Mapping[str, tuple[float, float]],
+            workers: int | None, progress: bool) -> dict:
+    """Stage iv with ``cfg.selection``: each candidate's selection scores, attached to its record
+    as ``record["selection"]``; returns the stage's library trials and seconds."""
+    if cfg.selection == "generality":
+        return {"criterion": "generality", "library_trials": 0, "seconds": 0.0}
+    ranking_folder = f"parts-{_ranking_key(cfg, novel, library)}"
+    folder = root / novel / f"selection-{_selection_key(cfg, ranking_folder, novel_visual, exec_kernels)}"
+    simulate = _Simulate(workers)
+    for i, (part, rec) in enumerate(zip(parts, scores)):
+        rec["selection"] = _selection_scores(cfg, folder, novel, i, part, library, novel_visual,
+                                             exec_kernels[part.source], simulate)
+        _say(progress, f"{novel}: part {i + 1}/{len(parts)} ({part.source}) {cfg.selection} = "
+                       f"{selection_value(rec, cfg.selection):.3f}")
+    trials = sum(o["trials"] for r in scores for o in r["selection"].get("library_trials", {}).values())
+    seconds = sum(v for r in scores for k, v in r["selection"].items() if k.endswith("_seconds"))
+    return {"criterion": cfg.selection, "library_trials": int(trials), "seconds": round(float(seconds), 1)}
+
+
+def _selected(scores: list[dict], k: int, selection: str = "generality") -> list[int]:
+    """Indices of the ``k`` highest scores under ``selection`` (ties: lower index first)."""
+    value = [selection_value(r, selection) for r in scores]
+    return sorted(range(len(scores)), key=lambda i: (-value[i], i))[:k]
 
 
 # --- the experiment ------------------------------------------------------------------------------
+#: Configuration fields added after the first experiments, with the value a directory without them ran.
+_ADDED_FIELDS = {"selection": "generality", "selection_trials": 100, "transfer_options": {}}
+
+
 def _bind(root: Path, cfg: GeneralizationConfig) -> None:
     path = root / "config.json"
     want = cfg.to_dict()
     if path.exists():
-        have = json.loads(path.read_text())
+        # Fields added after a directory was made hold their defaults there.
+        have = {**_ADDED_FIELDS, **json.loads(path.read_text())}
         diff = sorted(k for k in set(want) | set(have) if want.get(k) != have.get(k))
         if diff:
             raise RunConfigError(f"{root} holds an experiment with another configuration (differs in "
@@ -404,21 +532,23 @@ def run_generalization(out: str | os.PathLike[str], config: GeneralizationConfig
         # (ii–iv) candidates from the other objects, ranked by generality over them.
         _say(progress, f"{novel}: scoring {cfg.parts} parts of {', '.join(o.name for o in library)}")
         run.candidates, run.scores = _rank(cfg, root, novel, library, progress)
-        best = _selected(run.scores, cfg.k)
+        exec_kernels = {o.name: cfg.execution_bandwidths or (runs[o.name].learned.position_bandwidth,
+                                                             runs[o.name].learned.orientation_bandwidth)
+                        for o in library}
+        run.selection = _select(cfg, root, novel, library, run.candidates, run.scores, visual[novel], exec_kernels,
+                                workers, progress)
+        best = _selected(run.scores, cfg.k, cfg.selection)
         run.selected = best[0]
+        run.chosen = best
 
-        # (v) the generalisation-based initial density, at the execution kernels.
+        # (v) the generalisation-based initial density, at the execution kernels: the transfer the
+        # selection criteria score (learning.selection.executed_transfer).
         def make(best=best, novel=novel) -> SE3Density:
             chosen = [run.candidates[i] for i in best]
-            refined = cfg.transfer == "refined"
-            h = generalized_density(chosen, visual[novel], k=cfg.k, c=cfg.c, n=cfg.density_particles,
-                                    seed=_derived(cfg.seed, _key(novel), 5),
-                                    refine={"upright": True} if refined else False)
-            et, er = cfg.execution_bandwidths or (runs[chosen[0].source].learned.position_bandwidth,
-                                                  runs[chosen[0].source].learned.orientation_bandwidth)
-            h = h.with_bandwidths(position_bandwidth=et, orientation_bandwidth=er)
-            if refined:
-                h = settled_density(h, visual[novel], seed=_derived(cfg.seed, _key(novel), 6))
+            h = executed_transfer(chosen, visual[novel], bandwidths=exec_kernels[chosen[0].source], c=cfg.c,
+                                  n=cfg.density_particles, seed=_derived(cfg.seed, _key(novel), 5),
+                                  settle_seed=_derived(cfg.seed, _key(novel), 6), refined=cfg.transfer == "refined",
+                                  options=cfg.transfer_options)
             return snapped_density(h, visual[novel]) if cfg.snap else h
 
         run.generalization_initial = _cached_density(root / novel / "generalization_initial.npz", make)
@@ -447,9 +577,9 @@ def _results(cfg: GeneralizationConfig, runs: dict[str, ObjectRun], seconds: flo
         part["execution_bandwidths"] = [g.position_bandwidth, g.orientation_bandwidth]
         objects[name] = {"vision": _exploration_record(run.vision),
                          "generalization": _exploration_record(run.generalization),
-                         "part": part}
+                         "part": part, "selection": {**run.selection, "chosen": run.chosen}}
         total += run.vision.get("seconds", 0.0) + run.generalization.get("seconds", 0.0)
-        total += sum(s["seconds"] for s in run.scores)
+        total += sum(s["seconds"] for s in run.scores) + run.selection.get("seconds", 0.0)
     return {"objects": objects, "config": cfg.to_dict(),
             "comparison_bandwidths": {"position_bandwidth": cfg.comparison_bandwidths[0],
                                       "orientation_bandwidth": cfg.comparison_bandwidths[1]},

@@ -16,6 +16,16 @@ THESIS_GENERALIZATION = {"goblet": (4948, 23645), "mug": (5756, 15191), "teapot"
                          "wine_glass": (3265, 18267)}
 
 
+#: How each stage-iv criterion (GeneralizationConfig.selection) is described in the report.
+_SELECTION_TEXT = {
+    "generality": "generality, Eq. 5.6 (the thesis')",
+    "refined": "Eq. 5.6 on the executed (refined, settled) transfer (beyond the thesis)",
+    "trials": "success of the executed transfer simulated on the library objects (beyond the thesis)",
+    "fit": "visual coverage of the novel object by the part at its refined poses (beyond the thesis)",
+    "trials_fit": "library trials' success × visual coverage of the novel object (beyond the thesis)",
+}
+
+
 def _pct(x: float) -> str:
     return "–" if x is None or not math.isfinite(x) else f"{100 * x:.1f} %"
 
@@ -60,6 +70,10 @@ def report_text(result) -> str:
              + ("refined (beyond the thesis: upright ICP refinement of the part's alignment, fine-kernel "
                 "weights, grasps settled along their approach)" if cfg.transfer == "refined"
                 else "the thesis' Eq. 5.4 as written"),
+             "- stage iv part selection (`--selection`): "
+             + _SELECTION_TEXT.get(cfg.selection, cfg.selection)
+             + (f", {cfg.selection_trials} library trials per part and library object"
+                if "trials" in cfg.selection else ""),
              "- transferred grasps turned onto the novel object's normals (`--snap`, beyond the thesis): "
              + ("yes" if cfg.snap else "no"),
              f"- compute: {res['seconds']:.0f} s over all stages ({res['wall_seconds']:.0f} s in the last invocation)",
@@ -99,16 +113,22 @@ def report_text(result) -> str:
             learned = _pct(e["learned"]["rate"]) if e["learned"] else "–"
             lines.append(f"| {name} | {key} | {' → '.join(_pct(x) for x in e['rounds'])} | {learned} |")
     lines += ["", "## Selected parts (Figures 5.9, 5.10)", "",
-              "The part of highest generality of each leave-one-out library (centre and radius in the "
-              "source object's frame; span = largest distance between its particles).", "",
-              "| novel object | source | centre (mm) | radius (mm) | span (mm) | generality ± s.e. | f per object |",
-              "|---|---|---|---:|---:|---:|---|"]
+              f"The best part under the selection criterion ({cfg.selection}) of each leave-one-out library "
+              "(centre and radius in the source object's frame; span = largest distance between its "
+              "particles); library trials = the stage's simulated trials on the library objects.", "",
+              "| novel object | source | centre (mm) | radius (mm) | span (mm) | generality ± s.e. | f per object "
+              "| selection score | library trials |",
+              "|---|---|---|---:|---:|---:|---|---:|---:|"]
+    from ..learning.selection import selection_value
+
     for name, o in res["objects"].items():
         p = o["part"]
         centre = ", ".join(f"{1e3 * v:.0f}" for v in p["centre"])
         per = "; ".join(f"{n} {s['f']:.3f}" for n, s in p["per_object"].items())
+        sel = o.get("selection", {})
         lines.append(f"| {name} | {p['source']} | ({centre}) | {1e3 * p['radius']:.0f} | {1e3 * p['span']:.0f} "
-                     f"| {p['generality']:.3f} ± {p['stderr']:.3f} | {per} |")
+                     f"| {p['generality']:.3f} ± {p['stderr']:.3f} | {per} "
+                     f"| {selection_value(p, cfg.selection):.3f} | {sel.get('library_trials', 0)} |")
     figs = result.figures
     if figs:
         lines += ["", "## Figures", ""]
