@@ -37,7 +37,8 @@ import trimesh
 
 from graspdens import visual
 from graspdens.conventions import compose_poses, invert_pose, matrix_from_pose, rotation_distance, transform_points
-from graspdens.multiview.evaluate import coverage, surface_distances, visible_samples
+from graspdens.multiview.evaluate import (coverage, relative_pose_error_up_to_turns, surface_distances,
+                                         turn_ambiguity, visible_samples)
 from graspdens.multiview.synthetic import mesh_views, relative_poses
 from graspdens.pose import estimate_pose
 
@@ -83,6 +84,12 @@ def views_case(name: str, n_views: int, n_scenes: int, seed: int, registration: 
         from scipy.spatial import cKDTree
 
         adi.append(float(cKDTree(true).query(est)[0].mean() / voxel))
+    # The same errors up to the turns about the axis each view leaves free (a mug view that sees
+    # none of its handle): what the data determine, beside the raw error above.
+    turns = [turn_ambiguity(mesh, transform_points(v.camera_pose, v.points[:: max(1, len(v.points) // 1500)]),
+                            tolerance=0.03 * voxel, clip=voxel, seed=seed) for v in views]
+    up_to = [relative_pose_error_up_to_turns(result.poses[i], views[i].camera_pose, views[0].camera_pose,
+                                             turns[i], turns[0]) for i in fused_ok]
     cam0 = views[0].camera_pose
     model_mesh = _mesh_points(cam0, result.model.particles[:, :3])
     err = float(surface_distances(mesh, model_mesh).mean() / voxel)
@@ -96,7 +103,11 @@ def views_case(name: str, n_views: int, n_scenes: int, seed: int, registration: 
     cov = coverage(seen, model_mesh, voxel)
     record = {"object": name, "views": n_views, "fused": len(result.order), "rejected": result.rejected,
               "voxel": voxel, "seconds": seconds, "rot_err_deg": rot.tolist(), "trans_err_voxels": trans.tolist(),
-              "adi_voxels": adi, "surface_error_voxels": err, "surface_error_true_poses_voxels": floor,
+              "adi_voxels": adi,
+              "rot_err_up_to_turns_deg": [float(np.degrees(u[0])) for u in up_to],
+              "trans_err_up_to_turns_voxels": [u[1] / voxel for u in up_to],
+              "free_turn_deg": [0.25 * len(t) for t in turns],  # the grid's step is 0.25°
+              "surface_error_voxels": err, "surface_error_true_poses_voxels": floor,
               "coverage": cov, "model_particles": len(result.model), "registration": registration,
               "stage_seconds": result.info.get("seconds", {})}
     if n_scenes:
@@ -135,13 +146,15 @@ def pose_benchmark(name, mesh, result, cam0, voxel, diameter, n_scenes, seed) ->
 
 
 def print_views(records) -> None:
-    print(f"{'object':<11} {'fused':>5} {'max rot°':>8} {'max t vox':>9} {'max ADI vox':>11} "
+    print(f"{'object':<11} {'fused':>5} {'max rot°':>8} {'max t vox':>9} {'up to turns °/vox':>17} {'max ADI vox':>11} "
           f"{'surf err':>8} {'(true)':>7} {'cover':>6} {'pose fused':>10} {'pose mesh':>9} {'s':>5}")
     for r in records:
         pf = r.get("pose_success_fused")
         pm = r.get("pose_success_mesh")
         print(f"{r['object']:<11} {r['fused']:>2}/{r['views']:<2} {max(r['rot_err_deg']):>8.2f} "
-              f"{max(r['trans_err_voxels']):>9.2f} {max(r['adi_voxels']):>11.3f} {r['surface_error_voxels']:>8.3f} "
+              f"{max(r['trans_err_voxels']):>9.2f} "
+              f"{max(r['rot_err_up_to_turns_deg']):>8.2f}/{max(r['trans_err_up_to_turns_voxels']):<8.2f} "
+              f"{max(r['adi_voxels']):>11.3f} {r['surface_error_voxels']:>8.3f} "
               f"{r['surface_error_true_poses_voxels']:>7.3f} {r['coverage']:>6.3f} "
               f"{'-' if pf is None else f'{pf:.2f}':>10} {'-' if pm is None else f'{pm:.2f}':>9} {r['seconds']:>5.1f}")
 

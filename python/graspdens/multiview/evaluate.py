@@ -9,6 +9,11 @@
 * :func:`visible_samples` — area-uniform surface samples that at least one camera sees
   (first hit of the ray from the camera through the sample is the sample itself).
 * :func:`coverage` — fraction of such samples within ``radius`` of a model point.
+* :func:`turn_ambiguity` and :func:`relative_pose_error_up_to_turns` — the error of a view's
+  registration up to what that view can determine: a view of a mug that sees none of its handle
+  fits the mesh equally well turned about the mug's axis, so its turn is not an error of the
+  registration but a freedom of the data (the visible-surface view of pose errors, as in the
+  BOP benchmark's VSD). The raw error is always reported beside it.
 """
 from __future__ import annotations
 
@@ -18,9 +23,10 @@ from scipy.spatial import cKDTree
 
 from .._mesh_geometry import sample_surface
 from .._raycast import RayCaster
-from ..conventions import matrix_from_pose
+from ..conventions import compose_poses, invert_pose, matrix_from_pose, rotation_distance
 
-__all__ = ["coverage", "surface_distances", "visible_samples"]
+__all__ = ["coverage", "relative_pose_error_up_to_turns", "surface_distances", "turn_ambiguity",
+           "visible_samples"]
 
 
 def surface_distances(mesh, points, *, samples: int = 400_000, candidates: int = 8,
@@ -65,3 +71,68 @@ def coverage(samples, points, radius: float) -> float:
         return float("nan")
     d, _ = cKDTree(np.asarray(points, dtype=np.float64).reshape(-1, 3)).query(samples)
     return float((d <= radius).mean())
+
+
+def _turn(angle: float) -> NDArray[np.float64]:
+    """Pose ``(7,)`` of the rotation by ``angle`` radians about the mesh frame's +z through its origin."""
+    return np.array([0.0, 0.0, 0.0, np.cos(angle / 2), 0.0, 0.0, np.sin(angle / 2)])
+
+
+def turn_ambiguity(mesh, points, tolerance: float, *, clip: float | None = None, step_deg: float = 0.25,
+                   samples: int = 1_000_000, seed: int = 0) -> NDArray[np.float64]:
+    """Turns (radians, a ``step_deg`` grid on [0, 2π)) about the mesh frame's +z axis through its
+    origin under which ``points`` ``(n, 3)`` (mesh frame, where the view truly lies) fit the
+    surface as well as at their true placement, up to ``tolerance`` metres:
+
+        rms(φ)² ≤ rms(0)² + tolerance²,   rms(φ)² = mean_i min(d(R_z(φ) pᵢ), clip)²,
+
+    ``d`` the distance to a dense area-uniform surface sample (``samples`` points), clipped at
+    ``clip`` (default 10 × tolerance) so that a few stray points weigh like any other miss.
+    Always contains 0. A view that sees an asymmetric part gets the turns within about
+    ``tolerance / extent`` radians of 0 (and of any symmetry of what it sees, e.g. a box's 180°);
+    a view of a surface of revolution, the whole circle.
+
+    The axis is the built-in objects' axis of revolution (they are modelled upright, revolved
+    about +z, the mug's and teapot's bodies too)."""
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if not len(pts):
+        raise ValueError("turn_ambiguity: points is empty")
+    if not (np.isfinite(tolerance) and tolerance > 0):
+        raise ValueError(f"turn_ambiguity: tolerance must be a positive finite distance in metres, got {tolerance!r}")
+    clip = 10.0 * tolerance if clip is None else clip
+    if not (np.isfinite(clip) and clip > 0):
+        raise ValueError(f"turn_ambiguity: clip must be a positive finite distance in metres, got {clip!r}")
+    if not (np.isfinite(step_deg) and 0 < step_deg <= 90):
+        raise ValueError(f"turn_ambiguity: step_deg must be in (0, 90], got {step_deg!r}")
+    dense, _ = sample_surface(mesh, samples, np.random.default_rng(seed))
+    tree = cKDTree(dense)
+    angles = np.radians(np.arange(0.0, 360.0, step_deg))
+    c, s = np.cos(angles), np.sin(angles)
+    ms = np.empty(len(angles))
+    for k in range(len(angles)):
+        x = c[k] * pts[:, 0] - s[k] * pts[:, 1]
+        y = s[k] * pts[:, 0] + c[k] * pts[:, 1]
+        d, _ = tree.query(np.column_stack([x, y, pts[:, 2]]), distance_upper_bound=clip)
+        ms[k] = np.mean(np.minimum(d, clip) ** 2)
+    return angles[ms <= ms[0] + tolerance ** 2]
+
+
+def relative_pose_error_up_to_turns(estimate, view_pose, first_pose, view_turns, first_turns):
+    """Error of an estimated relative pose ``estimate`` (view → first view, ``(7,)``) up to the
+    turns each view leaves free.
+
+    ``view_pose``, ``first_pose``: the two views' true sensor → mesh poses; ``view_turns``,
+    ``first_turns``: their :func:`turn_ambiguity` sets. Data that fit a view turned by β and the
+    first view turned by α make ``inv(T_α ∘ first) ∘ (T_β ∘ view) = inv(first) ∘ T_{β−α} ∘ view``
+    an equally valid truth; the error is the smallest rotation distance (radians) of ``estimate``
+    to one of those, with the sensor origin's distance (metres) at that turn. Returns
+    ``(rotation, translation, turn)`` with ``turn`` = β − α in radians (0 when the views fix it)."""
+    diffs = np.unique(np.round(np.subtract.outer(np.asarray(view_turns), np.asarray(first_turns)).ravel()
+                               % (2 * np.pi), 12))
+    inv_first = invert_pose(first_pose)
+    truths = np.array([compose_poses(inv_first, compose_poses(_turn(d), view_pose)) for d in diffs])
+    est = np.asarray(estimate, dtype=np.float64)
+    rot = rotation_distance(np.broadcast_to(est[3:], truths[:, 3:].shape), truths[:, 3:])
+    best = int(np.argmin(rot))
+    turn = float((diffs[best] + np.pi) % (2 * np.pi) - np.pi)
+    return float(rot[best]), float(np.linalg.norm(est[:3] - truths[best, :3])), turn
