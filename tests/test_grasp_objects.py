@@ -8,6 +8,7 @@ from scipy.spatial import ConvexHull
 from graspdens.grasp import BUILTIN_OBJECTS, assets_dir, load_object
 from graspdens.grasp import objects as objmod
 from graspdens.grasp.hand import hand_mjcf
+from graspdens.grasp.revolution import OBJECT_SECTORS
 
 
 def ray_hits(mesh, origin, direction):
@@ -54,9 +55,15 @@ def test_builtin_is_a_10cm_watertight_solid_standing_on_its_base(builtin):
 
 
 def test_convex_parts_are_modest_and_follow_the_surface(builtin):
-    # CoACD objects hold at most 32 parts; solids of revolution 16 sectors of a few bands each.
-    revolved = builtin.name in ("goblet", "wine_glass")
-    assert 1 <= len(builtin.parts) <= (160 if revolved else 32)
+    # CoACD objects hold at most 32 parts. A solid of revolution holds one part per sector and
+    # profile band (plus the parts on the axis): at most 8 bands per sector of its
+    # OBJECT_SECTORS — 16 for the goblet, 64 for the wine glass, whose fingers must span
+    # several parts at every yaw (graspdens.grasp.revolution, docs/grasp.md).
+    if builtin.name in OBJECT_SECTORS:
+        sectors, _ = OBJECT_SECTORS[builtin.name]
+        assert sectors <= len(builtin.parts) <= 8 * sectors + 8
+    else:
+        assert 1 <= len(builtin.parts) <= 32
     lo, hi = builtin.vertices.min(0) - 5e-3, builtin.vertices.max(0) + 5e-3
     for v, f in builtin.parts:
         assert np.all(v >= lo) and np.all(v <= hi)

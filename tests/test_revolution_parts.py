@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from scipy.spatial import ConvexHull
 
-from graspdens.grasp import load_object
-from graspdens.grasp.revolution import hull_excess, profile_pieces, revolved_convex_parts
+from graspdens.grasp import assets_dir, load_object
+from graspdens.grasp.revolution import OBJECT_SECTORS, hull_excess, profile_pieces, revolved_convex_parts
 
 # A stemware-like closed (r, z) profile (m): foot, stem, a thin curved bowl wall, back to the axis.
 _u = np.linspace(0.0, 1.0, 25)
@@ -101,6 +101,25 @@ def test_builtin_stemware_parts_are_tight(name):
     mesh = obj.trimesh()
     vol = sum(ConvexHull(v).volume for v, _ in obj.parts)
     assert mesh.volume < vol < 1.10 * mesh.volume      # CoACD's parts held 31–41 % more
+
+
+@pytest.mark.parametrize("name", ["goblet", "wine_glass"])
+def test_builtin_stemware_is_built_with_its_sectors_and_keeps_their_symmetry(name):
+    import json
+    meta = json.loads((assets_dir() / "objects" / name / "meta.json").read_text())
+    sectors, arc_samples = OBJECT_SECTORS[name]
+    assert meta["decomposition"]["sectors"] == sectors
+    assert meta["decomposition"]["arc_samples"] == arc_samples
+    # Every part vertex turned by one sector lies in the union of the parts (the file holds
+    # 6 decimals: within 2 µm), and the part count is a multiple of the sectors plus the few
+    # parts on the axis (one per band that touches it).
+    obj = load_object(name)
+    v = np.unique(np.vstack([p for p, _ in obj.parts]), axis=0)
+    v = v[np.random.default_rng(0).choice(len(v), size=min(len(v), 300), replace=False)]
+    a = 2 * np.pi / sectors
+    R = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+    assert np.all(inside_parts(obj.parts, v @ R.T, 2e-6))
+    assert len(obj.parts) % sectors < 16
 
 
 @pytest.mark.parametrize("bad, match", [

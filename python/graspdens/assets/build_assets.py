@@ -12,8 +12,9 @@ profile curves with a flat bottom cap, handle and spout are tessellated patches 
 their ends, all fused into one watertight solid (manifold3d booleans, a build-time tool only).
 Each object gets ``visual.obj`` (watertight), ``collision.obj`` (convex parts, one ``o`` group
 per part) and ``meta.json``. The goblet and the wine glass are decomposed by revolution
-(:mod:`graspdens.grasp.revolution`: parts symmetric about the axis, 7 % over the solid's volume);
-the mug and the teapot by CoACD, which is CPU-heavy: objects are decomposed one at a time.
+(:mod:`graspdens.grasp.revolution`: parts symmetric about the axis, 2–7 % over the solid's volume;
+sectors per object in ``OBJECT_SECTORS``); the mug and the teapot by CoACD, which is
+CPU-heavy: objects are decomposed one at a time.
 """
 
 from __future__ import annotations
@@ -33,7 +34,7 @@ import trimesh  # noqa: E402
 from graspdens.grasp.hand import hand_mjcf  # noqa: E402
 from graspdens.grasp.objects import COACD_PARAMS, decompose, validate_solid, write_parts  # noqa: E402
 from graspdens.grasp.revolution import (  # noqa: E402
-    ARC_SAMPLES, SECTORS, TOLERANCE, revolved_convex_parts)
+    OBJECT_SECTORS, TOLERANCE, revolved_convex_parts)
 
 TEAPOT = HERE.parent.parent / "shared" / "data" / "teapot" / "newell_teapot.txt"
 SEGMENTS = 64   # facets around the axis of a solid of revolution
@@ -303,8 +304,10 @@ def build_object(name: str, out: Path) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     (out / "visual.obj").write_text(_obj_text(mesh))
     if name in REVOLUTION_PROFILES:
-        parts = revolved_convex_parts(REVOLUTION_PROFILES[name]())
-        decomposition = {"method": "revolution", "sectors": SECTORS, "arc_samples": ARC_SAMPLES,
+        sectors, arc_samples = OBJECT_SECTORS[name]
+        parts = revolved_convex_parts(REVOLUTION_PROFILES[name](), sectors=sectors,
+                                      arc_samples=arc_samples, tolerance=TOLERANCE)
+        decomposition = {"method": "revolution", "sectors": sectors, "arc_samples": arc_samples,
                          "tolerance_m": TOLERANCE}
     else:
         parts = decompose(mesh)

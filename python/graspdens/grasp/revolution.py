@@ -38,6 +38,18 @@ import numpy as np
 SECTORS = 16
 #: Angles per sector beyond the first: hull vertices every 2π/(16·4), as the visual mesh's 64.
 ARC_SAMPLES = 4
+
+#: Per built-in object ``(sectors, arc_samples)``, both giving outer hull vertices every 2π/64
+#: (the visual mesh's own). Why the wine glass has 64 sectors: MuJoCo reports one contact per
+#: (finger link, convex part) pair, so a finger pressing on a wall made of few wide sectors
+#: gets 1–3 contacts depending on whether it straddles a seam — the yaw modulo 22.5° then
+#: decides ε, and the wine glass' learned grasps have ε within 0.01 of the 0.05 threshold.
+#: With 64 sectors a finger (≈ 25 mm across at r ≈ 31 mm, ≈ 46°) spans ≈ 8 parts at every
+#: yaw: replaying five learned grasps over 30 yaws across one 22.5° period, 16 sectors
+#: succeeded 0 / 27 / 23 / 28 / 30 of 30, 64 sectors 0 / 30 / 30 / 30 / 30 (docs/grasp.md).
+#: The cost: trials ≈ 2× slower (more contacts in ε), 455 parts instead of 119. The goblet
+#: keeps 16 sectors: it meets the robot scenario's target with them (docs/robot.md).
+OBJECT_SECTORS = {"goblet": (16, 4), "wine_glass": (64, 1)}
 #: Hull excess allowed when merging profile slabs into one band (m).
 TOLERANCE = 2e-4
 #: Facets of the convex parts that contain the axis.
