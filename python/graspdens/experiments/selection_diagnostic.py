@@ -98,19 +98,22 @@ def diagnose(run_dir: str | Path, out: str | Path, *, trials: int = 150, library
             sel_seed = _derived(seed, _key(novel), 8, i)
             als = library_alignments(part, library, c=c, seed=sel_seed)
             rg = refined_generality(part, library, c=c, seed=sel_seed, alignments=als)
-            lt = library_trials(part, library, simulate, bandwidths=exec_bw, n_trials=library_trials_n, c=c,
-                                seed=sel_seed, alignments=als)
-            own = simulate(part.source, part.grasp.with_bandwidths(position_bandwidth=exec_bw[0],
-                                                                   orientation_bandwidth=exec_bw[1])
-                           .sample(library_trials_n, seed=_derived(sel_seed, 4)))
-            lt_trials = sum(o.trials for o in lt)
-            lt_rate = sum(o.successes for o in lt) / lt_trials if lt_trials else 0.0
+            if library_trials_n > 0:
+                lt = library_trials(part, library, simulate, bandwidths=exec_bw, n_trials=library_trials_n, c=c,
+                                    seed=sel_seed, alignments=als)
+                own = simulate(part.source, part.grasp.with_bandwidths(position_bandwidth=exec_bw[0],
+                                                                       orientation_bandwidth=exec_bw[1])
+                               .sample(library_trials_n, seed=_derived(sel_seed, 4))).mean()
+                lt_trials = sum(o.trials for o in lt)
+                lt_rate = sum(o.successes for o in lt) / lt_trials if lt_trials else 0.0
+            else:  # library trials skipped (--library-trials 0): those criteria read nan
+                lt, own, lt_rate = [], float("nan"), float("nan")
             line = {"novel": novel, "index": i, "source": part.source, "radius": part.radius, "span": part.span,
                     "true": float(true.mean()), "true_trials": trials,
                     "generality": rec["generality"], "refined": rg.value, "refined_stderr": rg.stderr,
                     "trials": lt_rate, "library_trials": {o.name: [o.trials, o.successes] for o in lt},
                     "fit": fit.coverage, "fit_best": fit.best_coverage, "fit_residual": fit.residual,
-                    "trials_fit": lt_rate * fit.coverage, "own": float(own.mean()),
+                    "trials_fit": lt_rate * fit.coverage, "own": float(own),
                     "ess_novel": al.ess, "seconds": round(time.perf_counter() - t0, 1)}
             with out.open("a") as fh:
                 fh.write(json.dumps(line) + "\n")
@@ -135,10 +138,12 @@ def correlations(path: str | Path) -> dict:
         entry = {"n": len(rows), "best_true": float(true.max()), "mean_true": float(true.mean())}
         for crit in CRITERIA:
             v = np.array([d[crit] for d in rows], dtype=float)
-            rho, p = spearmanr(v, true) if len(rows) > 2 and np.ptp(v) > 0 and np.ptp(true) > 0 else (np.nan, np.nan)
-            entry[crit] = {"rho": float(rho), "p": float(p)}
-            if name != "pooled":
-                entry[crit]["selected_true"] = float(true[int(np.argmax(v))])
+            ok = np.isfinite(v)  # criteria skipped for some candidates (nan) are compared on the others
+            rho, p = (spearmanr(v[ok], true[ok]) if ok.sum() > 2 and np.ptp(v[ok]) > 0 and np.ptp(true[ok]) > 0
+                      else (np.nan, np.nan))
+            entry[crit] = {"rho": float(rho), "p": float(p), "n": int(ok.sum())}
+            if name != "pooled" and ok.any():
+                entry[crit]["selected_true"] = float(true[ok][int(np.argmax(v[ok]))])
         result[name] = entry
     return result
 
@@ -149,7 +154,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("run_dir")
     ap.add_argument("--out", required=True)
     ap.add_argument("--trials", type=int, default=150)
-    ap.add_argument("--library-trials", type=int, default=100)
+    ap.add_argument("--library-trials", type=int, default=100,
+                    help="library trials per part and object (0: skip the trials criteria)")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--objects", nargs="+")
     ap.add_argument("--report", action="store_true", help="only print the correlations of --out")

@@ -1,6 +1,7 @@
 """Generalisation across objects (thesis Chapter 5, SPEC §7): the public face of
 :mod:`.parts` (Section 5.3.1), :mod:`.transfer` (Eq. 5.2, 5.4) and :mod:`.generality`
-(Eq. 5.5, 5.6), and the initial grasp density of a novel object from the best parts (Eq. 5.7).
+(Eq. 5.5, 5.6), and the initial grasp density of a novel object from the best parts (Eq. 5.7);
+and :mod:`.selection`'s criteria for choosing those parts beyond Eq. 5.6.
 
 >>> from graspdens.learning.generalize import LearnedObject, candidate_parts, rank_parts, generalized_density
 >>> # library = [LearnedObject.builtin(name, learned_grasp_density) for ...]
@@ -19,6 +20,8 @@ from ..density import R3S2Density, SE3Density
 from .generality import Estimate, Generality, PairScore, bhattacharyya, generality, part_object_score, rank_parts
 from .initial import check_count, check_seed, check_visual_model
 from .refine import refine_alignment
+from .selection import (SELECTIONS, TransferOutcome, VisualFit, executed_transfer, library_alignments, library_trials,
+                        refined_generality, selection_value, visual_fit)
 from .parts import LearnedObject, Part, candidate_parts, max_distance, segment_part
 from .transfer import (DEFAULT_C, NoAlignmentError, PartAlignment, align_part, alignment_mixture,
                        part_pose_likelihood, pose_hypotheses, transfer_density)
@@ -28,6 +31,9 @@ __all__ = [
     "PartAlignment", "align_part", "alignment_mixture", "bhattacharyya", "candidate_parts", "generality",
     "generalized_density", "max_distance", "part_object_score", "part_pose_likelihood", "rank_parts",
     "pose_hypotheses", "refine_alignment", "segment_part", "transfer_density",
+    # Part selection beyond the thesis' Eq. 5.6 (learning/selection.py).
+    "SELECTIONS", "TransferOutcome", "VisualFit", "executed_transfer", "library_alignments", "library_trials",
+    "refined_generality", "selection_value", "visual_fit",
 ]
 
 
