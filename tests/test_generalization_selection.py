@@ -22,7 +22,7 @@ FAST = {"align": {"n_proposals": 150, "n_refine": 60, "refine_rounds": 1, "n_cor
         "refine": {"top": 8, "n_correlation": 60}}
 
 
-def _plane(z0: float = 0.0, half: float = 0.06, step: float = 0.004) -> gd.R3S2Density:
+def _plane(z0: float = 0.0, half: float = 0.045, step: float = 0.005) -> gd.R3S2Density:
     g = np.arange(-half, half + 1e-12, step)
     xx, yy = np.meshgrid(g, g)
     pts = np.column_stack([xx.ravel(), yy.ravel(), np.full(xx.size, z0)])
