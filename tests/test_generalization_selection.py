@@ -169,3 +169,7 @@ def test_selection_value_reads_each_criterion():
         selection_value(rec, "best")
     with pytest.raises(ValueError, match="no selection scores"):
         selection_value({"index": 3, "generality": 0.1}, "trials")
+    # Each criterion reads only its own components.
+    assert selection_value({"index": 1, "selection": {"fit": {"coverage": 0.4}}}, "fit") == 0.4
+    with pytest.raises(ValueError, match="no 'library_trials' score"):
+        selection_value({"index": 1, "selection": {"fit": {"coverage": 0.4}}}, "trials_fit")

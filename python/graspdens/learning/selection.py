@@ -294,12 +294,14 @@ def selection_value(record: Mapping, selection: str) -> float:
     sel = record.get("selection")
     if not isinstance(sel, Mapping):
         raise ValueError(f"part record {record.get('index')} has no selection scores (needed for {selection!r})")
-    if selection == "refined":
-        return float(sel["refined_generality"])
-    trials = sum(o["trials"] for o in sel["library_trials"].values())
-    rate = sum(o["successes"] for o in sel["library_trials"].values()) / trials if trials else 0.0
-    if selection == "trials":
-        return rate
-    if selection == "fit":
-        return float(sel["fit"]["coverage"])
-    return rate * float(sel["fit"]["coverage"])
+    try:
+        if selection == "refined":
+            return float(sel["refined_generality"])
+        if selection == "fit":
+            return float(sel["fit"]["coverage"])
+        trials = sum(o["trials"] for o in sel["library_trials"].values())
+        rate = sum(o["successes"] for o in sel["library_trials"].values()) / trials if trials else 0.0
+        return rate if selection == "trials" else rate * float(sel["fit"]["coverage"])
+    except KeyError as exc:
+        raise ValueError(f"part record {record.get('index')} has no {exc.args[0]!r} score (needed for "
+                         f"{selection!r})") from None
