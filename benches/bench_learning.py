@@ -7,8 +7,9 @@ scenario with the learned density (estimated pose and true pose), trials per sec
 
 Two densities per object: learned in free space (the known-pose columns), and — for the robot
 scenario, with ``--drops`` — learned standing on the table from the tabletop initial density
-(``graspdens learn --robot``, ``--table-trials`` trials; docs/robot.md): a density learned
-without the table holds almost no grasp the arm can execute with the table there.
+(``graspdens learn --robot``, ``--table-trials`` trials, learning successes ε > 0.05 + the
+margin ``ROBOT_LEARNING_MARGIN``; docs/robot.md): a density learned without the table holds
+almost no grasp the arm can execute with the table there.
 Each run directory (``OUT/<object>``, ``OUT/<object>_table``) is resumable: a second call
 reuses its trials.
 One table, printed and written as JSON. The thesis' robot reached about 60 % after learning.
@@ -77,7 +78,8 @@ def main(argv=None) -> int:
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
 
-    from graspdens.learning import ROBOT_APPROACH_TILT, ROBOT_TABLE, learn
+    from graspdens.learning import ROBOT_APPROACH_TILT, learn
+    from graspdens.learning.session import robot_simulator_options
 
     rows = []
     for obj in args.objects:
@@ -94,7 +96,7 @@ def main(argv=None) -> int:
         if args.drops:
             table = learn(obj, trials=args.table_trials, rounds=args.rounds, evaluation=1000,
                           out=Path(args.out) / f"{obj}_table", seed=args.seed, workers=args.workers,
-                          progress=False, simulator_options={"table": ROBOT_TABLE},
+                          progress=False, simulator_options=robot_simulator_options(),
                           max_approach_tilt=ROBOT_APPROACH_TILT).summary()
             row["table"] = {k: table[k] for k in ("trials", "initial_success_rate", "learned_success_rate", "seconds")}
             density = _load(Path(args.out) / f"{obj}_table")

@@ -9,8 +9,9 @@ Drop ``s`` (s = 0 … N−1) is ``RobotScenario.attempt(density, s)``: the same 
 same candidate draws for both rows, only the pose differs. The density of an object is the
 ``--density OBJ=PATH`` file, else ``--cache/learned_robot_OBJ.npz``, else it is learned there with
 ``graspdens learn OBJ --robot`` (15 000 trials in 5 rounds on the table from the tabletop
-initial density, about two minutes per object on 2 cores; its summary goes into the JSON). Target: estimated ≥ 50 %, within 10 points of the true
-pose row.
+initial density, successes for learning ε > 0.05 + ``--learning-margin``; 5–20 minutes per
+object on the shared 2 cores; its summary goes into the JSON). Target: estimated ≥ 50 %, within
+10 points of the true pose row. ``--seed S`` measures drops S … S + N − 1 (a disjoint block).
 """
 from __future__ import annotations
 
@@ -29,27 +30,32 @@ import graspdens as gd
 from graspdens.conventions import matrix_from_quat
 from graspdens.learning.rehearsal import REHEARSAL_ERROR, REHEARSAL_ERROR_REVOLUTION
 from graspdens.learning.robot import REHEARSE, RobotScenario
+from graspdens.learning.session import ROBOT_LEARNING_MARGIN
+from graspdens.learning.store import load_trials
 
 OBJECTS = ("mug", "goblet", "wine_glass", "teapot")
+#: ε threshold of the robot's executed grasps (the simulator's default).
+EXECUTION_THRESHOLD = 0.05
 #: Objects of revolution: their yaw about the axis is unobservable and irrelevant.
 SYMMETRIC = ("goblet", "wine_glass")
 
 
-def learn_for_robot(obj: str, path: Path, workers: int, trials: int):
+def learn_for_robot(obj: str, path: Path, workers: int, trials: int, margin: float):
     """``graspdens learn OBJ --robot``: exploration standing on the table, from the tabletop
-    initial density (docs/robot.md), ``trials`` trials in 5 rounds; the run directory beside
+    initial density (docs/robot.md), ``trials`` trials in 5 rounds, learning successes with ε
+    above the threshold by ``margin`` (``ROBOT_LEARNING_MARGIN``); the run directory beside
     ``path`` resumes."""
-    from graspdens.learning.session import ROBOT_APPROACH_TILT, ROBOT_TABLE, learn
+    from graspdens.learning.session import ROBOT_APPROACH_TILT, learn, robot_simulator_options
 
     res = learn(obj, trials=trials, rounds=5, evaluation=1000, seed=0, workers=workers,
                 out=path.with_name(path.stem + "_run"), progress=False,
-                simulator_options={"table": ROBOT_TABLE}, max_approach_tilt=ROBOT_APPROACH_TILT)
+                simulator_options=robot_simulator_options(margin), max_approach_tilt=ROBOT_APPROACH_TILT)
     if res.density is None:
         return None, res.summary()
     tmp = path.with_name(path.name + ".tmp.npz")
     res.density.save(tmp)
     os.replace(tmp, path)
-    return res.density, res.summary()
+    return res.density, cached_learning_summary(path)
 
 
 def cached_learning_summary(path: Path):
@@ -60,9 +66,18 @@ def cached_learning_summary(path: Path):
     s = json.loads(summary.read_text())
     learning = [r for r in s["rounds"] if not r["evaluation"]]
     ev = [r for r in s["rounds"] if r["evaluation"]]
+    # Learned with a margin, the run's own rates count ε > 0.05 + margin; the robot executes
+    # with ε > 0.05 (EXECUTION_THRESHOLD): both are reported, from the stored trials' ε.
+    trials = load_trials(summary.parent)
+    last = int(trials.round.max())
+    evaluation = trials.epsilon[trials.round == last] if ev else np.zeros(0)
+    first = trials.epsilon[trials.round == 0]
     return {"trials": sum(r["trials"] for r in learning),
             "initial_success_rate": learning[0]["success_rate"] if learning else None,
             "learned_success_rate": ev[0]["success_rate"] if ev else None,
+            "initial_success_rate_at_execution": float(np.mean(first > EXECUTION_THRESHOLD)),
+            "learned_success_rate_at_execution": (float(np.mean(evaluation > EXECUTION_THRESHOLD))
+                                                  if len(evaluation) else None),
             "seconds": s.get("seconds")}
 
 
@@ -132,6 +147,9 @@ def main(argv=None) -> int:
     p.add_argument("--chains", type=int, default=8)
     p.add_argument("--seed", type=int, default=0, help="first drop seed")
     p.add_argument("--workers", type=int, default=2, help="workers for learning a missing density")
+    p.add_argument("--learning-margin", type=float, default=ROBOT_LEARNING_MARGIN,
+                   help="ε margin of a missing density's learning successes (default %(default)s; "
+                        "0: learn at the execution threshold; docs/robot.md)")
     p.add_argument("--json", type=Path)
     p.add_argument("--verbose", action="store_true")
     p.add_argument("--rehearse", type=int, default=None, metavar="K",
@@ -165,7 +183,7 @@ def main(argv=None) -> int:
         else:
             print(f"{obj}: no density at {path}; learning one on the table", file=sys.stderr, flush=True)
             path.parent.mkdir(parents=True, exist_ok=True)
-            density, learning = learn_for_robot(obj, path, args.workers, args.trials)
+            density, learning = learn_for_robot(obj, path, args.workers, args.trials, args.learning_margin)
         if density is None:
             print(f"{obj}: exploration found no success: no learned density", file=sys.stderr)
             results.append({"object": obj, "error": "no learned density"})
@@ -173,13 +191,13 @@ def main(argv=None) -> int:
         r = run_object(obj, density, args)
         r["density"] = str(path)
         if learning is not None:
-            r["learning"] = {k: learning[k] for k in ("trials", "initial_success_rate", "learned_success_rate", "seconds")}
+            r["learning"] = learning
         r["wall_seconds"] = time.perf_counter() - t0
         results.append(r)
         print(f"{obj}: done in {r['wall_seconds']:.0f} s", file=sys.stderr, flush=True)
 
     head = (f"{'object':<11} {'est. pose':>9} {'true pose':>9} {'gap':>5}  {'pose ok':>7} {'pos ok':>6} "
-            f"{'no grasp':>8}  {'s/att est':>9} {'s/att true':>10}  {'learning (known pose)':>21}  "
+            f"{'no grasp':>8}  {'s/att est':>9} {'s/att true':>10}  {'learned on table':>21}  "
             f"rejections est (cone/workspace/collision)")
     print(head)
     for r in results:
@@ -189,7 +207,8 @@ def main(argv=None) -> int:
         e, t = r["estimated"], r["true"]
         rj = e["rejections"]
         ln = r.get("learning")
-        learned = (f"{ln['initial_success_rate']:.1%} → {ln['learned_success_rate']:.1%}" if ln else "(cached)")
+        learned = (f"{ln['initial_success_rate_at_execution']:.1%} → {ln['learned_success_rate_at_execution']:.1%}"
+                   if ln and ln["learned_success_rate_at_execution"] is not None else "(cached)")
         print(f"{r['object']:<11} {e['success']:>9.0%} {t['success']:>9.0%} {100 * (t['success'] - e['success']):>5.0f}"
               f"  {e['pose_within_1cm_15deg']:>7.0%} {e['pose_position_within_1cm']:>6.0%} {e['no_feasible']:>8d}"
               f"  {e['seconds_per_attempt']:>9.2f} {t['seconds_per_attempt']:>10.2f}  {learned:>21}  "

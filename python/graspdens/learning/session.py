@@ -10,7 +10,7 @@ from ..density import SE3Density
 from .explore import ExplorationResult, explore
 
 __all__ = ["learn", "DEFAULT_TRIALS", "DEFAULT_ROUNDS", "DEFAULT_EVALUATION", "ROBOT_TABLE",
-           "ROBOT_APPROACH_TILT"]
+           "ROBOT_APPROACH_TILT", "ROBOT_LEARNING_MARGIN", "robot_simulator_options"]
 
 #: Defaults of ``graspdens learn``: 10 000 trials in 5 rounds, then 1 000 evaluation trials.
 DEFAULT_TRIALS = 10_000
@@ -21,6 +21,33 @@ DEFAULT_EVALUATION = 1000
 #: above the horizontal (the default reach model's 90° cone about straight down).
 ROBOT_TABLE = (0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0)
 ROBOT_APPROACH_TILT = math.pi / 2
+#: ε margin of learning for the robot: a trial counts as a success for learning iff
+#: ε > threshold + margin (0.05 + 0.005), while the robot's executions still succeed iff
+#: ε > 0.05. Why: the pose estimate moves an executed grasp by a fraction of a millimetre and
+#: an arbitrary yaw about a solid of revolution's axis, which changes ε by several thousandths
+#: (five wine-glass grasps replayed over 30 yaws: spreads of 0.006–0.019); grasps learned at
+#: the bare threshold pile up just above it (the wine glass' density learned at 0.05: median
+#: ε of its evaluation successes 0.053, 72 % of them below 0.055), where that change decides
+#: them. Learning with the margin runs the same exploration with the success set shrunk to
+#: grasps that keep ε > 0.05 under the estimate's error. Measured on the wine glass
+#: (docs/robot.md): evaluation at ε > 0.05 64.9 % → 70.6 % (median ε of the successes
+#: 0.053 → 0.057), and in a pose-error proxy (60 placements, any yaw, 0.4 mm) 46 → 60 of 60
+#: with the true pose, 54 → 60 of 60 with the perturbed one.
+ROBOT_LEARNING_MARGIN = 0.005
+
+
+def robot_simulator_options(margin: float = ROBOT_LEARNING_MARGIN, threshold: float = 0.05) -> dict:
+    """Simulator options of learning for the robot scenario: the table (:data:`ROBOT_TABLE`)
+    and the success threshold ``threshold + margin`` of ε (:data:`ROBOT_LEARNING_MARGIN`);
+    ``margin=0`` learns at the execution threshold itself."""
+    for name, value in (("margin", margin), ("threshold", threshold)):
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise ValueError(f"{name} must be a finite number, got {value!r}")
+    if not 0 <= margin <= 0.1:
+        raise ValueError(f"margin must be within [0, 0.1] (a Ferrari–Canny ε difference), got {margin!r}")
+    if not 0 <= threshold <= 1:
+        raise ValueError(f"threshold must be within [0, 1], got {threshold!r}")
+    return {"table": ROBOT_TABLE, "threshold": float(threshold) + float(margin)}
 
 
 def learn(obj, *, trials: int = DEFAULT_TRIALS, rounds: int = DEFAULT_ROUNDS,
