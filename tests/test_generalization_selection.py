@@ -160,7 +160,7 @@ def test_refined_generality_is_high_at_the_right_pose_and_zero_far_away():
 # ----------------------------------------------------------------------------- selection value
 
 def test_selection_value_reads_each_criterion():
-    rec = {"index": 0, "generality": 0.2,
+    rec = {"index": 0, "generality": 0.2, "visual_particles": 40,
            "selection": {"refined_generality": 0.1, "fit": {"coverage": 0.5},
                          "library_trials": {"b": {"trials": 100, "successes": 30},
                                             "c": {"trials": 100, "successes": 10}}}}
@@ -170,6 +170,10 @@ def test_selection_value_reads_each_criterion():
     with pytest.raises(ValueError, match="no selection scores"):
         selection_value({"index": 3, "generality": 0.1}, "trials")
     # Each criterion reads only its own components.
-    assert selection_value({"index": 1, "selection": {"fit": {"coverage": 0.4}}}, "fit") == 0.4
+    fit_only = {"index": 1, "visual_particles": 30, "selection": {"fit": {"coverage": 0.4}}}
+    assert selection_value(fit_only, "fit") == 0.4
     with pytest.raises(ValueError, match="no 'library_trials' score"):
-        selection_value({"index": 1, "selection": {"fit": {"coverage": 0.4}}}, "trials_fit")
+        selection_value(fit_only, "trials_fit")
+    # A part of fewer than FIT_MIN_POINTS visual particles: its coverage does not count.
+    assert selection_value({**fit_only, "visual_particles": 29}, "fit") == 0.0
+    assert selection_value({**rec, "visual_particles": 6}, "trials_fit") == 0.0

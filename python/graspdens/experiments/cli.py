@@ -22,7 +22,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     g = sub.add_parser(
         "generalization", help="Chapter 5: grasp densities of novel objects from parts of known ones",
         description="Section 5.4.2 (i-vi): vision-based initial densities and exploration of the objects, "
-                    "leave-one-out part selection by generality, generalisation-based initial densities "
+                    "leave-one-out part selection (by generality, or --selection), generalisation-based initial densities "
                     "and exploration from them. Writes DIR/results.json, DIR/report.md, DIR/figures/ and "
                     "every stage's outputs; rerun the same command to resume.")
     g.add_argument("--out", required=True, help="run directory")

@@ -60,7 +60,7 @@ from .._atomic import atomic_write_text
 from ..learning.store import RunConfigError
 from ..learning.transfer import ALIGNMENT_VERSION, DEFAULT_C, NoAlignmentError
 from ..learning.refine import REFINE_VERSION
-from ..learning.selection import (SELECTIONS, executed_transfer, library_alignments, library_trials,
+from ..learning.selection import (SELECTION_VERSION, SELECTIONS, executed_transfer, library_alignments, library_trials,
                                   refined_alignment_of, refined_generality, selection_value, visual_fit)
 from .snap import snapped_density
 
@@ -186,6 +186,7 @@ class GeneralizationConfig:
         # The estimators' versions: a directory made by other sampler or refinement code is refused.
         d["alignment_version"] = ALIGNMENT_VERSION
         d["refine_version"] = REFINE_VERSION if self.transfer == "refined" else None
+        d["selection_version"] = SELECTION_VERSION if self.selection != "generality" else None
         return {"format": _FORMAT, **d}
 
 
@@ -447,7 +448,7 @@ def _selected(scores: list[dict], k: int, selection: str = "generality") -> list
 
 # --- the experiment ------------------------------------------------------------------------------
 #: Configuration fields added after the first experiments, with the value a directory without them ran.
-_ADDED_FIELDS = {"selection": "generality", "selection_trials": 100, "transfer_options": {}}
+_ADDED_FIELDS = {"selection": "generality", "selection_trials": 100, "transfer_options": {}, "selection_version": None}
 
 
 def _bind(root: Path, cfg: GeneralizationConfig) -> None:

@@ -41,7 +41,7 @@ from .refine import refine_alignment
 from .settle import settled_density
 from .transfer import DEFAULT_C, NoAlignmentError, PartAlignment, align_part, alignment_mixture
 
-__all__ = ["FIT_MAX_ANGLE", "FIT_TOLERANCE", "SELECTIONS", "TransferOutcome", "VisualFit", "executed_transfer",
+__all__ = ["FIT_MAX_ANGLE", "FIT_MIN_POINTS", "FIT_TOLERANCE", "SELECTION_VERSION", "SELECTIONS", "TransferOutcome", "VisualFit", "executed_transfer",
            "library_alignments", "library_trials", "refined_alignment_of", "refined_generality", "selection_value", "visual_fit"]
 
 #: Selection criteria of the experiment's stage iv (``--selection``): ``generality`` = Eq. 5.6 as
@@ -49,6 +49,14 @@ __all__ = ["FIT_MAX_ANGLE", "FIT_TOLERANCE", "SELECTIONS", "TransferOutcome", "V
 #: ``trials`` = success of the executed transfer simulated on the library objects; ``fit`` = the
 #: part's visual coverage of the novel object; ``trials_fit`` = trials × coverage.
 SELECTIONS = ("generality", "refined", "trials", "fit", "trials_fit")
+#: Version of the criteria's definitions (recorded by the experiment; 2: parts with fewer than
+#: FIT_MIN_POINTS visual particles score 0 under ``fit`` and ``trials_fit``).
+SELECTION_VERSION = 2
+#: Fewest visual particles for a part's coverage to count: a handful of points passes the 2 mm /
+#: 30° test by chance on any smooth surface (a 6-point, 7 mm part covered 87 % of its points on the
+#: goblet and transferred at 0 %); with n points a coverage's standard error is up to 0.5/√n
+#: (0.09 at 30), the scale of the differences between candidates (docs/generalization.md).
+FIT_MIN_POINTS = 30
 #: A part's visual point is covered by a model point within this distance (m) ...
 FIT_TOLERANCE = 0.002
 #: ... whose normal is within this angle (rad) of the point's.
@@ -286,7 +294,8 @@ def selection_value(record: Mapping, selection: str) -> float:
     """The score a part record of the experiment is ranked by under ``selection`` (larger is
     better): ``generality`` (Eq. 5.6), ``refined`` (:func:`refined_generality`), ``trials`` (the
     pooled success rate of :func:`library_trials`), ``fit`` (:func:`visual_fit`'s coverage on the
-    novel object), ``trials_fit`` (their product)."""
+    novel object; 0 for a part of fewer than :data:`FIT_MIN_POINTS` visual particles,
+    ``record["visual_particles"]``), ``trials_fit`` (their product)."""
     if selection not in SELECTIONS:
         raise ValueError(f"selection must be one of {', '.join(SELECTIONS)}, got {selection!r}")
     if selection == "generality":
@@ -297,11 +306,13 @@ def selection_value(record: Mapping, selection: str) -> float:
     try:
         if selection == "refined":
             return float(sel["refined_generality"])
-        if selection == "fit":
-            return float(sel["fit"]["coverage"])
-        trials = sum(o["trials"] for o in sel["library_trials"].values())
-        rate = sum(o["successes"] for o in sel["library_trials"].values()) / trials if trials else 0.0
-        return rate if selection == "trials" else rate * float(sel["fit"]["coverage"])
+        if selection == "trials" or selection == "trials_fit":
+            trials = sum(o["trials"] for o in sel["library_trials"].values())
+            rate = sum(o["successes"] for o in sel["library_trials"].values()) / trials if trials else 0.0
+            if selection == "trials":
+                return rate
+        coverage = float(sel["fit"]["coverage"]) if int(record["visual_particles"]) >= FIT_MIN_POINTS else 0.0
+        return coverage if selection == "fit" else rate * coverage
     except KeyError as exc:
         raise ValueError(f"part record {record.get('index')} has no {exc.args[0]!r} score (needed for "
                          f"{selection!r})") from None
