@@ -697,8 +697,19 @@ impl<O: Orientation> Density<O> {
     }
 }
 
-/// Indices of `queries` sorted by the Morton (Z-order) code of their positions, quantised to 2²¹
-/// cells per axis over the queries' bounding box.
+/// Bits per axis of [`morton_order`]'s cells: 2¹⁰ cells per axis over the queries' bounding
+/// box, finer than the kernels' support for any box up to a thousand supports wide (beyond
+/// that, queries of one cell keep their input order: the ordering only serves the cache).
+const MORTON_BITS: u32 = 10;
+
+/// Indices of `queries` sorted by the Morton (Z-order) code of their positions, quantised to
+/// 2^[`MORTON_BITS`] cells per axis over the queries' bounding box; queries of one cell keep
+/// their input order.
+///
+/// Each query is one `u64`, code above index, sorted by a least-significant-digit radix sort
+/// over the code's 30 bits, three passes of 10 bits (stable, linear time): a third of the
+/// time of a comparison sort of (code, index) pairs, which was ≈ 5 % of a one-thread
+/// evaluation.
 fn morton_order<T>(queries: &[(Vec3, T)]) -> Vec<u32> {
     let mut lo = [f64::INFINITY; 3];
     let mut hi = [f64::NEG_INFINITY; 3];
@@ -708,35 +719,53 @@ fn morton_order<T>(queries: &[(Vec3, T)]) -> Vec<u32> {
             hi[k] = hi[k].max(p[k]);
         }
     }
+    let cells = ((1u32 << MORTON_BITS) - 1) as f64;
     let scale = [0, 1, 2].map(|k| {
         if hi[k] > lo[k] {
-            2_097_151.0 / (hi[k] - lo[k])
+            cells / (hi[k] - lo[k])
         } else {
             0.0
         }
     });
     let spread = |v: u64| -> u64 {
-        // Interleave the 21 low bits of v with two zero bits between each.
-        let mut x = v & 0x1F_FFFF;
-        x = (x | x << 32) & 0x1F_0000_0000_FFFF;
-        x = (x | x << 16) & 0x1F_0000_FF00_00FF;
-        x = (x | x << 8) & 0x100F_00F0_0F00_F00F;
-        x = (x | x << 4) & 0x10C3_0C30_C30C_30C3;
-        (x | x << 2) & 0x1249_2492_4924_9249
+        // Interleave the 10 low bits of v with two zero bits between each.
+        let mut x = v & 0x3FF;
+        x = (x | x << 16) & 0x0300_00FF;
+        x = (x | x << 8) & 0x0300_F00F;
+        x = (x | x << 4) & 0x030C_30C3;
+        (x | x << 2) & 0x0924_9249
     };
-    let mut keyed: Vec<(u64, u32)> = queries
+    let mut keyed: Vec<u64> = queries
         .iter()
         .enumerate()
         .map(|(i, (p, _))| {
+            // In [0, 2¹⁰ − 1]: `as` saturates, and the box holds every query.
             let c = [0, 1, 2].map(|k| ((p[k] - lo[k]) * scale[k]) as u64);
-            (
-                spread(c[0]) | spread(c[1]) << 1 | spread(c[2]) << 2,
-                i as u32,
-            )
+            let code = spread(c[0]) | spread(c[1]) << 1 | spread(c[2]) << 2;
+            code << 32 | i as u64
         })
         .collect();
-    keyed.sort_unstable();
-    keyed.into_iter().map(|(_, i)| i).collect()
+    let mut buffer = vec![0u64; keyed.len()];
+    const DIGIT: u32 = MORTON_BITS;
+    for pass in 0..3 {
+        let shift = 32 + pass * DIGIT;
+        let digit = |x: u64| ((x >> shift) & ((1 << DIGIT) - 1)) as usize;
+        let mut next = vec![0usize; 1 << DIGIT];
+        for &x in &keyed {
+            next[digit(x)] += 1;
+        }
+        let mut total = 0;
+        for slot in next.iter_mut() {
+            (*slot, total) = (total, total + *slot);
+        }
+        for &x in &keyed {
+            let d = digit(x);
+            buffer[next[d]] = x;
+            next[d] += 1;
+        }
+        std::mem::swap(&mut keyed, &mut buffer);
+    }
+    keyed.into_iter().map(|x| x as u32).collect()
 }
 
 /// `x ~ (1 − |x|/h)₊` on R³: radius with density ∝ (1 − r/h) r², by rejection from the uniform ball.
@@ -810,4 +839,45 @@ pub fn parse_rows<O: Orientation>(
             ))
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The radix sort gives the order of a comparison sort of (Morton code, index) pairs: a
+    /// permutation, codes non-decreasing, ties in input order.
+    #[test]
+    fn morton_order_is_the_stable_sort_by_code() {
+        let mut rng = Rng::stream(21, 0);
+        // Clustered queries (many equal codes) and a few far ones (a wide box).
+        let mut queries: Vec<(Vec3, ())> = (0..5000)
+            .map(|i| {
+                let spread = if i % 3 == 0 { 1e-4 } else { 0.2 };
+                ([0.0; 3].map(|_| spread * rng.uniform()), ())
+            })
+            .collect();
+        queries.push(([50.0, -3.0, 7.0], ()));
+        let order = morton_order(&queries);
+        let mut seen = vec![false; queries.len()];
+        for &i in &order {
+            assert!(!std::mem::replace(&mut seen[i as usize], true));
+        }
+        assert!(seen.iter().all(|&s| s));
+        // Independent codes: bit by bit interleaving of the quantised coordinates.
+        let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
+        for (p, _) in &queries {
+            for k in 0..3 {
+                lo[k] = lo[k].min(p[k]);
+                hi[k] = hi[k].max(p[k]);
+            }
+        }
+        let code = |p: &Vec3| -> u64 {
+            let c = [0, 1, 2].map(|k| ((p[k] - lo[k]) * 1023.0 / (hi[k] - lo[k])) as u64);
+            (0..30).map(|b| ((c[b % 3] >> (b / 3)) & 1) << b).sum()
+        };
+        let mut expected: Vec<u32> = (0..queries.len() as u32).collect();
+        expected.sort_by_key(|&i| (code(&queries[i as usize].0), i));
+        assert_eq!(order, expected);
+    }
 }

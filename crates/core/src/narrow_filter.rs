@@ -7,22 +7,38 @@
 //! particle (≈ 200 per query at 10⁴ particles, of which 2–3 are kept on SE(3)); in `f32` the
 //! same pass runs twice as many lanes per instruction and reads half the bytes.
 //!
-//! **Why the pre-test never drops a kept term.** With `u = 2⁻²⁴` (f32 unit roundoff), `T = c²/2`,
-//! `A = d²/(2σ_t²)`, `B = κ(1 − a)`, a term is kept iff `A + B ≤ T`, and then every coordinate
-//! difference is at most `r = cσ_t`. Positions are stored relative to the grid's centre `o`,
-//! so stored and query coordinates are at most `L` = half the largest box side + 2r in
-//! magnitude (a query farther out gets no range) and each rounded coordinate difference is
-//! within `δ = 4u(L + r)` of the exact one. Then
+//! **The tested quantity.** With `A = d²/(2σ_t²)`, `a = |μ·θ|`, a term is kept iff
+//! `A + κ(1 − a) ≤ T`, `T = c²/2`, i.e. iff `S = κa − A ≥ κ − T`. The pre-test computes `S` as
+//! `|Σⱼ μⱼ(κθ)ⱼ| − d²·(1/(2σ_t²))` (`μ` the particle's orientation, `θ` the query's, scaled by κ
+//! once per query), and compares it with one constant `τ ≈ κ − T − m`: per lane three subtractions, one
+//! multiplication and two multiply-adds for `d²`, one and three for the dot product, an
+//! absolute value, one multiply-add (`|D| − d²·inv`) and the comparison — 12 operations where
+//! `−d²·inv − κ(1 − min(|dot|, 1))` took 21 (the `min` only lowers the exponent, so the
+//! pre-test may drop it: it keeps more, never fewer). The AVX2 loop uses fused multiply-adds
+//! (one rounding each), the portable loop separate products and sums; the bound below covers
+//! both.
 //!
-//! * `A₃₂ ≤ A(1 + 6u) + α`, `α = (2√3 rδ + 3δ²)/(2σ_t²) · (1 + 6u)`,
-//! * `|dot₃₂ − dot| ≤ 6.2u` (Cauchy–Schwarz over the four rounded products and sums of unit
-//!   vectors), so `B₃₂ ≤ B(1 + 4u) + β`, `β = 6.2uκ(1 + 4u)`,
-//! * `−e₃₂ ≤ (A₃₂ + B₃₂)(1 + u) ≤ T(1 + 7u) + 1.01(α + β)`.
+//! **Why the pre-test never drops a kept term.** With `u = 2⁻²⁴` (f32 unit roundoff): every
+//! coordinate difference of a kept term is at most `r = cσ_t`. Positions are stored relative
+//! to the grid's centre `o`, so stored and query coordinates are at most `L` = half the largest
+//! box side + 2r in magnitude (a query farther out gets no range) and each rounded coordinate
+//! difference is within `δ = 4u(L + r)` of the exact one. Then, for a kept term,
 //!
-//! The pre-test keeps `e₃₂ ≥ −T − m` with twice that margin, `m = 2(7uT + 1.01(α + β))`.
-//! It is used only where `m ≤` [`MAX_MARGIN`]: far from the origin relative to σ_t (`L/σ_t ≳
-//! 10⁶`) or at very sharp orientation kernels (`κ ≳ 10⁶`, σ_r ≲ 2.5 mrad on SE(3)) single
-//! precision cannot tell kept from dropped terms, and the double loop runs alone.
+//! * the rounded `d²` (three roundings) times the rounded `1/(2σ_t²)`, rounded (the portable
+//!   loop; inside the multiply-add on AVX2), is at most `A(1 + 5.02u) + 1.01α`,
+//!   `α = (2√3 rδ + 3δ²)/(2σ_t²)` (from `Σ(|dxₖ| + δ)² ≤ d² + 2√3 δd + 3δ²`, `d ≤ r`);
+//! * the rounded dot product `D` of the rounded `μ` and `κθ` (at most two roundings of each
+//!   factor, four of the products and sums) is within `6.01uκ` of `κ μ·θ` (Cauchy–Schwarz over
+//!   unit vectors), so `|D| ≥ κa − 6.01uκ`;
+//! * the last subtraction rounds once, by at most `u|S| ≤ u(κ + T)(1 + 6u)`;
+//!
+//! so (with `A ≤ T`) `S₃₂ ≥ κ − T − (7.1uκ + 6.1uT + 1.01α)`. The threshold `τ` is `κ − T − m` rounded to
+//! f32, at most `u(κ + T + m)` above it, so `S₃₂ ≥ τ` holds whenever
+//! `m(1 − u) ≥ 8.1uκ + 7.1uT + 1.01α`. The pre-test uses twice that,
+//! `m = 2(8.1uκ + 7.1uT + 1.01α)` (the slack covers the double precision test's own
+//! rounding). It runs only where `m ≤` [`MAX_MARGIN`]: far from the origin relative to σ_t
+//! (`L/σ_t ≳ 10⁶`) or at very sharp orientation kernels (`κ ≳ 10⁶`, σ_r ≲ 2.5 mrad on SE(3))
+//! single precision cannot tell kept from dropped terms, and the double loop runs alone.
 
 use crate::cell_grid::CellGrid;
 use crate::kernel::Kernel;
@@ -49,7 +65,9 @@ pub(crate) struct NarrowColumns {
     /// The exact double precision data of each slot as one cache line, for the candidates.
     rows: Vec<SlotRow>,
     inv_two_sigma2: f32,
-    kappa: f32,
+    /// κ in double precision: the query orientation is scaled by it before rounding to f32.
+    kappa: f64,
+    /// `τ = κ − c²/2 − m` rounded to f32: a slot is a candidate iff its `S₃₂ ≥ τ`.
     threshold: f32,
 }
 
@@ -75,11 +93,9 @@ pub(crate) fn margin<O: Orientation>(k: &Kernel<O>, grid: &CellGrid) -> f64 {
     let big_l = half + 2.0 * r;
     let delta = 4.0 * U32 * (big_l + r);
     let t = -k.min_exponent();
-    let alpha = (2.0 * 3f64.sqrt() * r * delta + 3.0 * delta * delta)
-        / (2.0 * k.sigma_t * k.sigma_t)
-        * (1.0 + 6.0 * U32);
-    let beta = 6.2 * U32 * k.kappa * (1.0 + 4.0 * U32);
-    2.0 * (7.0 * U32 * t + 1.01 * (alpha + beta))
+    let alpha =
+        (2.0 * 3f64.sqrt() * r * delta + 3.0 * delta * delta) / (2.0 * k.sigma_t * k.sigma_t);
+    2.0 * (8.1 * U32 * k.kappa + 7.1 * U32 * t + 1.01 * alpha)
 }
 
 impl NarrowColumns {
@@ -124,9 +140,9 @@ impl NarrowColumns {
             groups,
             rows,
             inv_two_sigma2: (0.5 / (k.sigma_t * k.sigma_t)) as f32,
-            kappa: k.kappa as f32,
-            // Rounded to f32 within the doubled margin's slack (7uT ≥ the rounding of T + m).
-            threshold: (k.min_exponent() - m) as f32,
+            kappa: k.kappa,
+            // Its rounding to f32 is part of the margin (module documentation).
+            threshold: (k.kappa + k.min_exponent() - m) as f32,
         })
     }
 }
@@ -157,7 +173,7 @@ fn push_exact<O: Orientation>(
 
 /// The truncated sum with the single-precision pre-test: every grid range rounded outwards to
 /// whole vectors (inside its padded column: the extra slots are padding or particles beyond
-/// the ball, which the exact test rejects). Per lane group, the `e₃₂` of its lanes (vectorised
+/// the ball, which the exact test rejects). Per lane group, the `S₃₂` of its lanes (vectorised
 /// by the compiler, no branch); in the few groups with candidates, their exact terms. The
 /// portable version of [`gaussian_prefiltered_avx2`], for processors without AVX2.
 #[inline(always)]
@@ -171,8 +187,8 @@ pub(crate) fn gaussian_prefiltered<O: Orientation>(
 ) -> f64 {
     let o = &narrow.origin;
     let pn = [0, 1, 2].map(|i| (p[i] - o[i]) as f32);
-    let on = ob.map(|v| v as f32);
-    let (inv, kappa, threshold) = (narrow.inv_two_sigma2, narrow.kappa, narrow.threshold);
+    let on = ob.map(|v| (narrow.kappa * v) as f32);
+    let (inv, threshold) = (narrow.inv_two_sigma2, narrow.threshold);
     let mut kept = KeptTerms::new();
     for (start, end) in grid.ranges_near(p, radius) {
         for group in start / LANES..end.div_ceil(LANES) {
@@ -183,8 +199,7 @@ pub(crate) fn gaussian_prefiltered<O: Orientation>(
                 let (dx, dy, dz) = (x[j] - pn[0], y[j] - pn[1], z[j] - pn[2]);
                 let d2 = dx * dx + dy * dy + dz * dz;
                 let dot = a0[j] * on[0] + a1[j] * on[1] + a2[j] * on[2] + a3[j] * on[3];
-                let a = dot.abs().min(1.0);
-                e[j] = -d2 * inv - kappa * (1.0 - a);
+                e[j] = dot.abs() - d2 * inv;
             }
             if !e.iter().any(|&ej| ej >= threshold) {
                 continue;
@@ -223,19 +238,21 @@ const LEFT_PACK: [[u8; LANES]; 256] = {
     table
 };
 
-/// [`gaussian_prefiltered`] written with AVX2 intrinsics: the same `f32` operations in the same
-/// order, one vector of [`LANES`] slots at a time. The lanes kept by the pre-test become a bit
-/// mask (`vcmpps` + `vmovmskps`), and their slot numbers are packed to the front of a vector
+/// [`gaussian_prefiltered`] written with AVX2 and FMA intrinsics: the same `f32` quantity `S`,
+/// its multiply-adds fused (the margin covers both roundings), one vector of [`LANES`] slots at
+/// a time. The lanes kept by the pre-test become a bit mask (`vcmpps` + `vmovmskps`), and
+/// their slot numbers are packed to the front of a vector
 /// (`vpermd` with [`LEFT_PACK`]) and appended to a candidate list — no branch per vector,
 /// where the portable loop's scalar compaction (64 steps per block with a candidate) was a
 /// third of a query's time and walking the mask bit by bit mispredicts on R³×S² (a candidate
-/// in a third of the vectors). The candidates' exact terms follow in slot order, so the sum is
-/// bit for bit the portable one.
+/// in a third of the vectors). The candidates may differ from the portable loop's (other
+/// roundings of `S`), but both keep every term the exact test keeps, whose exact terms follow
+/// in slot order: the sum is bit for bit the portable one.
 ///
 /// # Safety
-/// The processor must support AVX2.
+/// The processor must support AVX2 and FMA.
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,popcnt")]
+#[target_feature(enable = "avx2,fma,popcnt")]
 pub(crate) unsafe fn gaussian_prefiltered_avx2<O: Orientation>(
     grid: &CellGrid,
     narrow: &NarrowColumns,
@@ -248,14 +265,9 @@ pub(crate) unsafe fn gaussian_prefiltered_avx2<O: Orientation>(
     let o = &narrow.origin;
     let splat = |v: f32| _mm256_set1_ps(v);
     let pn = [0, 1, 2].map(|i| splat((p[i] - o[i]) as f32));
-    let on = ob.map(|v| splat(v as f32));
-    // `d2 · (−inv)` is `(−d2) · inv` bit for bit (negation is exact): one operation fewer.
-    let (neg_inv, kappa, threshold) = (
-        splat(-narrow.inv_two_sigma2),
-        splat(narrow.kappa),
-        splat(narrow.threshold),
-    );
-    let (one, sign_bit) = (splat(1.0), splat(-0.0));
+    let on = ob.map(|v| splat((narrow.kappa * v) as f32));
+    let (inv, threshold) = (splat(narrow.inv_two_sigma2), splat(narrow.threshold));
+    let sign_bit = splat(-0.0);
     let groups = &narrow.groups;
     let mut kept = KeptTerms::new();
     let mut candidates = [0u32; CANDIDATE_BATCH + LANES];
@@ -283,22 +295,18 @@ pub(crate) unsafe fn gaussian_prefiltered_avx2<O: Orientation>(
             let dx = _mm256_sub_ps(load(0), pn[0]);
             let dy = _mm256_sub_ps(load(1), pn[1]);
             let dz = _mm256_sub_ps(load(2), pn[2]);
-            let d2 = _mm256_add_ps(
-                _mm256_add_ps(_mm256_mul_ps(dx, dx), _mm256_mul_ps(dy, dy)),
-                _mm256_mul_ps(dz, dz),
-            );
-            let dot = _mm256_add_ps(
-                _mm256_add_ps(
-                    _mm256_add_ps(_mm256_mul_ps(load(3), on[0]), _mm256_mul_ps(load(4), on[1])),
-                    _mm256_mul_ps(load(5), on[2]),
+            let d2 = _mm256_fmadd_ps(dz, dz, _mm256_fmadd_ps(dy, dy, _mm256_mul_ps(dx, dx)));
+            let dot = _mm256_fmadd_ps(
+                load(6),
+                on[3],
+                _mm256_fmadd_ps(
+                    load(5),
+                    on[2],
+                    _mm256_fmadd_ps(load(4), on[1], _mm256_mul_ps(load(3), on[0])),
                 ),
-                _mm256_mul_ps(load(6), on[3]),
             );
-            let a = _mm256_min_ps(_mm256_andnot_ps(sign_bit, dot), one);
-            let e = _mm256_sub_ps(
-                _mm256_mul_ps(d2, neg_inv),
-                _mm256_mul_ps(kappa, _mm256_sub_ps(one, a)),
-            );
+            // S = |D| − d²·inv, one rounding.
+            let e = _mm256_fnmadd_ps(d2, inv, _mm256_andnot_ps(sign_bit, dot));
             // Ordered comparison: the NaN positions of padding slots never pass.
             let mask = _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_GE_OQ>(e, threshold)) as usize;
             let shuffle = _mm256_cvtepu8_epi32(_mm_loadl_epi64(LEFT_PACK[mask].as_ptr().cast()));

@@ -179,11 +179,13 @@ pub(crate) fn gaussian<O: Orientation>(
 ) -> f64 {
     #[cfg(target_arch = "x86_64")]
     {
-        // Every AVX2 processor has POPCNT too; both are checked (cached flags, no CPUID).
+        // Every AVX2 processor has POPCNT too, and every one sold since 2013 FMA; all three are
+        // checked (cached flags, no CPUID).
         if std::arch::is_x86_feature_detected!("avx2")
+            && std::arch::is_x86_feature_detected!("fma")
             && std::arch::is_x86_feature_detected!("popcnt")
         {
-            // SAFETY: the processor has AVX2 and POPCNT (just detected).
+            // SAFETY: the processor has AVX2, FMA and POPCNT (just detected).
             return unsafe { gaussian_avx2(grid, cols, narrow, k, p, ob) };
         }
     }
@@ -191,7 +193,7 @@ pub(crate) fn gaussian<O: Orientation>(
 }
 
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,popcnt")]
+#[target_feature(enable = "avx2,fma,popcnt")]
 fn gaussian_avx2<O: Orientation>(
     grid: &CellGrid,
     cols: &Columns,
@@ -202,7 +204,7 @@ fn gaussian_avx2<O: Orientation>(
 ) -> f64 {
     if let Some(narrow) = narrow {
         let radius = search_radius(k);
-        // SAFETY: this function runs only where AVX2 and POPCNT were detected.
+        // SAFETY: this function runs only where AVX2, FMA and POPCNT were detected.
         return unsafe {
             crate::narrow_filter::gaussian_prefiltered_avx2(grid, narrow, k, p, ob, radius)
         };
