@@ -55,11 +55,13 @@ pub(crate) struct KeptTerms {
 }
 
 impl KeptTerms {
+    /// An empty queue. Entries past `len` are computed by the exponential loop and unused, so
+    /// any number does: all zero, the initialisation is one memset (a −∞ fill was a loop).
     #[inline(always)]
     pub(crate) fn new() -> KeptTerms {
         KeptTerms {
             near: [0.0; KEPT_BATCH],
-            far: [f64::NEG_INFINITY; KEPT_BATCH],
+            far: [0.0; KEPT_BATCH],
             weight: [0.0; KEPT_BATCH],
             len: 0,
             sum: 0.0,
