@@ -360,4 +360,69 @@ mod tests {
         }
         assert!(kept_some > 100);
     }
+
+    /// Terms whose exponent is within a relative 10⁻⁷ of the cutoff, on either side, the cutoff
+    /// shared between the position and the orientation factor in every proportion: the
+    /// single-precision pre-test (fused on AVX2, separate products in the portable loop) must
+    /// pass every term the exact test keeps, so the three sums agree bit for bit and hold
+    /// exactly the terms inside.
+    #[test]
+    fn terms_at_the_cutoff_survive_the_prefilter() {
+        let mut rng = Rng::stream(9, 0);
+        let k = Kernel::<Quaternion>::new(KernelKind::Gaussian, 0.005, 0.3, 5.0).unwrap();
+        let t = -k.min_exponent();
+        let (p, ob) = ([0.05, 0.05, 0.05], [1.0, 0.0, 0.0, 0.0]);
+        let unit = |rng: &mut Rng| -> Vec3 {
+            let v = [rng.normal(), rng.normal(), rng.normal()];
+            let n = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+            v.map(|c| c / n)
+        };
+        // Background particles spread over a 0.1 m box (they set the grid and the margin).
+        let mut pos: Vec<Vec3> = (0..2000)
+            .map(|_| [0.0; 3].map(|_| 0.1 * rng.uniform()))
+            .collect();
+        let mut ori: Vec<[f64; 4]> = (0..2000)
+            .map(|_| Quaternion::sample_uniform(&mut rng))
+            .collect();
+        let mut inside = 0;
+        for j in 0..400 {
+            // Exponent −T(1 ∓ 10⁻⁷): alternately just kept and just dropped.
+            let keep = j % 2 == 0;
+            let total = t * if keep { 1.0 - 1e-7 } else { 1.0 + 1e-7 };
+            let share = rng.uniform();
+            let (a_pos, b_ori) = (share * total, (1.0 - share) * total);
+            let d = (2.0 * k.sigma_t * k.sigma_t * a_pos).sqrt();
+            let u = unit(&mut rng);
+            pos.push([0, 1, 2].map(|c| p[c] + d * u[c]));
+            let cos = 1.0 - b_ori / k.kappa;
+            let sin = (1.0 - cos * cos).max(0.0).sqrt();
+            let axis = unit(&mut rng);
+            ori.push([cos, sin * axis[0], sin * axis[1], sin * axis[2]]);
+            inside += keep as usize;
+        }
+        let w = vec![1.0 / pos.len() as f64; pos.len()];
+        let grid = CellGrid::build(&pos, k.support_radius(), LANES);
+        let slots = SlotColumns::new(&grid, |i| (pos[i], ori[i], w[i]), &k);
+        assert!(slots.narrow.is_some());
+        let cols = slots.view();
+        let fast = gaussian(&grid, &cols, slots.narrow.as_ref(), &k, &p, &ob);
+        let portable = gaussian_portable(&grid, &cols, slots.narrow.as_ref(), &k, &p, &ob);
+        let unfiltered = gaussian(&grid, &cols, None, &k, &p, &ob);
+        assert_eq!(fast.to_bits(), portable.to_bits());
+        assert_eq!(fast.to_bits(), unfiltered.to_bits());
+        // The exact test's own verdicts: every constructed term on its intended side.
+        let mut plain = 0.0;
+        let mut kept = 0;
+        for s in 0..pos.len() {
+            let d2 = (0..3).map(|c| (pos[s][c] - p[c]).powi(2)).sum::<f64>();
+            let a = (0..4).map(|c| ori[s][c] * ob[c]).sum::<f64>().abs().min(1.0);
+            let e = k.gaussian_exponent(d2, a);
+            if e >= k.min_exponent() {
+                plain += w[s] * k.truncated_gaussian_from_exponent(e, a);
+                kept += (s >= 2000) as usize;
+            }
+        }
+        assert_eq!(kept, inside);
+        assert!((fast - plain).abs() <= 1e-12 * plain, "{fast} vs {plain}");
+    }
 }
