@@ -167,9 +167,11 @@ impl SlotColumns {
 /// fourth zero on S²): the sum over particles whose exponent is at least `−c²/2`; `narrow`, the
 /// single-precision copies for the pre-test, when available.
 ///
-/// On x86-64 processors with AVX2 the same code is compiled a second time for 4-wide vectors and
-/// chosen at run time. Both builds perform the same IEEE operations in the same order (no fused
-/// multiply-add: Rust never contracts), so the result is bit-identical on every machine.
+/// On x86-64 processors with AVX2 and FMA the same code is compiled a second time for 4-wide
+/// vectors and chosen at run time. Both builds perform the same double precision operations in
+/// the same order (no fused multiply-add in double precision: Rust never contracts, and only
+/// the single-precision pre-test uses FMA intrinsics, which choose candidates, not values), so
+/// the result is bit-identical on every machine.
 #[inline]
 pub(crate) fn gaussian<O: Orientation>(
     grid: &CellGrid,
