@@ -20,7 +20,9 @@ from graspdens.experiments import generalization as gen_mod
 from graspdens.learning import RunConfigError, load_trials, object_initial_density
 
 OBJECTS = ("mug", "goblet", "wine_glass")
-TINY = dict(objects=OBJECTS, trials=200, rounds=1, evaluation=0, parts=2, seed=3,
+# selection="generality": the thesis' stage iv (the default, "fit", is tested on this run's
+# libraries by test_selection_stage_..., at small alignment sizes).
+TINY = dict(objects=OBJECTS, trials=200, rounds=1, evaluation=0, parts=2, seed=3, selection="generality",
             score_options=dict(n_proposals=200, n_refine=100, n_correlation=50, n_particles=300, n_samples=300))
 
 
@@ -196,7 +198,8 @@ def test_command_line(tmp_path, capsys):
     args = ap.parse_args(["experiment", "generalization", "--out", str(tmp_path / "x"), "--parts", "7",
                           "--trials", "900", "--objects", "mug", "goblet"])
     assert (args.parts, args.trials, args.rounds, args.seed) == (7, 900, gen_mod.DEFAULT_ROUNDS, 0)
-    assert (args.selection, args.selection_trials, args.k) == ("generality", 100, 1)  # the thesis' by default
+    assert (args.selection, args.selection_trials, args.k) == ("fit", 100, 1)
+    assert GeneralizationConfig().selection == "fit"
     assert args.func(args) == 2  # two objects: a precise error, no traceback
     assert "at least 3" in capsys.readouterr().err
 

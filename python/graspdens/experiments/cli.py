@@ -43,11 +43,11 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="stage v: 'thesis' = Eq. 5.4 as written; 'refined' (default, beyond the thesis) = "
                         "upright ICP refinement of the alignment, fine-kernel weights, grasps settled along "
                         "their approach")
-    g.add_argument("--selection", choices=SELECTIONS, default="generality",
-                   help="stage iv's criterion: 'generality' (default, Eq. 5.6, the thesis'); beyond the thesis: "
+    g.add_argument("--selection", choices=SELECTIONS, default="fit",
+                   help="stage iv's criterion: 'fit' (default, beyond the thesis: the part's visual coverage of "
+                        "the novel object at its refined poses); 'generality' (Eq. 5.6, the thesis'); "
                         "'refined' (Eq. 5.6 on the executed transfer), 'trials' (the executed transfer's success "
-                        "simulated on the library objects), 'fit' (visual coverage of the novel object), "
-                        "'trials_fit' (their product)")
+                        "simulated on the library objects), 'trials_fit' (trials x fit)")
     g.add_argument("--selection-trials", type=int, default=100,
                    help="library trials per part and library object for --selection trials/trials_fit (default 100)")
     g.add_argument("--k", type=int, default=1, help="parts mixed in Eq. 5.7 (default 1)")

@@ -8,9 +8,10 @@ ii.  leave-one-out: for each *novel* object ``o``, the library ``L = O \\ {o}`` 
      (visual model from the mesh, learned grasp density at the *comparison* bandwidths);
 iii. ``parts`` candidate parts cut from ``L`` (Section 5.3.1), each scored by its generality
      ``m(p, L)`` (Eq. 5.6, ``c = 5``);
-iv.  the part of highest generality (``k = 1``) — or, with ``selection`` other than
-     ``"generality"`` (beyond the thesis), the highest score of another criterion of
-     :mod:`graspdens.learning.selection` (library trials, refined generality, visual fit);
+iv.  the part of highest generality (``k = 1``; ``selection="generality"``, the thesis') — by
+     default (``selection="fit"``, beyond the thesis) the part whose visual points cover the
+     novel object's visual model best at its refined poses; or another criterion of
+     :mod:`graspdens.learning.selection` (library trials, refined generality);
 v.   ``o``'s generalisation-based initial density from it (Eq. 5.7 = Eq. 5.4 with one part), with
      the *execution* bandwidths (the source object's learned kernels); by default (``transfer =
      "refined"``, beyond the thesis) the part's alignment refined by upright ICP and its grasps
@@ -107,10 +108,12 @@ class GeneralizationConfig:
     ``upright=True``; then every grasp settled along its approach to 1–4 mm from the surface,
     :func:`~graspdens.learning.settle.settled_density`). It does not change the ranking.
     ``selection``: stage iv's criterion (:data:`~graspdens.learning.selection.SELECTIONS`):
-    ``"generality"`` (Eq. 5.6, the thesis'), ``"refined"`` (Eq. 5.6 on the executed transfer),
+    ``"fit"`` (the default, beyond the thesis: the part's visual coverage of the novel object at
+    its refined poses — the only criterion that predicted transfer success on every library,
+    docs/generalization.md), ``"generality"`` (Eq. 5.6, the thesis'), ``"refined"`` (Eq. 5.6 on the executed transfer),
     ``"trials"`` (the executed transfer's success simulated on the library objects,
     ``selection_trials`` trials per part and library object — counted in ``results.json``),
-    ``"fit"`` (visual coverage of the novel object) or ``"trials_fit"`` (their product).
+    or ``"trials_fit"`` (library trials × coverage).
     ``transfer_options``: ``{"align": {...}, "refine": {...}}``, keyword arguments of
     :func:`~graspdens.learning.transfer.align_part` and :func:`~graspdens.learning.refine.refine_alignment`
     in stage v and the selection criteria (their sample sizes; empty: the defaults).
@@ -130,7 +133,7 @@ class GeneralizationConfig:
     score_options: Mapping[str, int | float] = field(default_factory=dict)
     snap: bool = False
     transfer: str = "refined"
-    selection: str = "generality"
+    selection: str = "fit"
     selection_trials: int = 100
     transfer_options: Mapping[str, Mapping[str, int | float]] = field(default_factory=dict)
 
