@@ -25,6 +25,7 @@ mod chains;
 mod context;
 mod hypotheses;
 mod scoring;
+mod table_cache;
 
 pub use hypotheses::vote_hypotheses;
 pub use scoring::{score, Scoring};

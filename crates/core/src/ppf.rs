@@ -56,6 +56,18 @@ impl PpfParams {
         }
     }
 
+    /// Every setting's bits, for exact comparison and hashing (the pose search's table cache).
+    pub fn bits(&self) -> [u64; 6] {
+        [
+            self.distance_step.to_bits(),
+            self.angle_step.to_bits(),
+            self.min_distance.to_bits(),
+            self.max_distance.to_bits(),
+            self.angle_bins as u64,
+            self.canonical_partner_sign as u64,
+        ]
+    }
+
     /// The signs of a partner normal `n₂` the table holds for reference normal `n₁`.
     #[inline]
     fn partner_signs(&self, n1: &Vec3, n2: &Vec3) -> &'static [f64] {
@@ -91,15 +103,35 @@ fn pack(distance_bin: u16, a1: u8, a2: u8, a3: u8) -> Key {
     (distance_bin as u64) << 24 | (a1 as u64) << 16 | (a2 as u64) << 8 | a3 as u64
 }
 
-/// One model pair of a feature: its reference variant and the partner's angle `α_m` about x.
+/// One model pair of a feature: its reference variant and the partner's angle `α_m` about x,
+/// as a fraction of a turn in 32-bit fixed point ([`turn`]).
 #[derive(Debug, Clone, Copy)]
 struct Entry {
     variant: u32,
-    alpha: f32,
+    alpha: u32,
+}
+
+/// An angle (rad) as a fraction of a turn in 32-bit fixed point: `2³² · (θ / 2π mod 1)`. The
+/// difference of two is then the difference of the angles modulo 2π by a wrapping subtraction,
+/// and its voting bin `⌊Δ · bins / 2³²⌋` needs neither a branch nor a division — the vote's
+/// inner loop ran at the speed of the unpredictable wrap-around branch of the float version.
+/// Resolution 1.5 nrad (the f32 angles stored before: 0.2 µrad).
+#[inline]
+fn turn(theta: f64) -> u32 {
+    let f = theta / TAU;
+    let f = f - f.floor();
+    // f = 1 − ε rounds to 2³² for the tiniest ε: that is the angle 0, which the wrap gives.
+    (f * 4_294_967_296.0) as u64 as u32
+}
+
+/// Bin of a turn fraction among `bins` equal bins of [0, 2π).
+#[inline]
+fn turn_bin(t: u32, bins: usize) -> usize {
+    ((t as u64 * bins as u64) >> 32) as usize
 }
 
 /// The model's table of point-pair features, flat: the distinct keys sorted, and the entries of
-/// key `keys[k]` at `entries[starts[k]..starts[k + 1]]` (in the order the pairs were met). A
+/// key `keys[k]` at `entries[starts[k]..starts[k + 1]]` (by reference variant, then angle). A
 /// vote walks tens of millions of entries per search, so they lie contiguous in memory, and a
 /// key's lookup is a binary search (no hashing).
 #[derive(Debug, Clone)]
@@ -192,7 +224,7 @@ impl PpfModel {
                                     key,
                                     Entry {
                                         variant: v,
-                                        alpha: a as f32,
+                                        alpha: turn(a),
                                     },
                                 ));
                             }
@@ -209,8 +241,13 @@ impl PpfModel {
             })
             .collect();
         let mut pairs: Vec<(Key, Entry)> = per_ref.into_iter().flatten().collect();
-        // Stable: within a key the entries keep the order they were met in.
-        pairs.par_sort_by_key(|&(k, _)| k);
+        // Within a key by variant, then angle: a total order, so the unstable sort (faster than
+        // a stable one) still gives one table for one input; votes do not depend on the order.
+        pairs.par_sort_unstable_by(|a, b| {
+            (a.0, a.1.variant)
+                .cmp(&(b.0, b.1.variant))
+                .then(a.1.alpha.cmp(&b.1.alpha))
+        });
         let mut keys = Vec::new();
         let mut starts = Vec::new();
         for (i, &(k, _)) in pairs.iter().enumerate() {
@@ -253,8 +290,8 @@ impl PpfModel {
 
     /// Vote with scene reference `(p, n)` and its `partners` (positions, normals); returns the
     /// `top` most voted poses with their vote counts, best first (ties: the lower cell first, for
-    /// determinism; empty when nothing matched). `votes` and `touched` are scratch space (reused
-    /// between calls; `votes` all zero between them).
+    /// determinism; empty when nothing matched). `votes` is scratch space (reused between calls;
+    /// all zero between them).
     pub fn vote(
         &self,
         p: &Vec3,
@@ -262,7 +299,6 @@ impl PpfModel {
         partners: &[(Vec3, Vec3)],
         top: usize,
         votes: &mut Vec<u16>,
-        touched: &mut Vec<u32>,
     ) -> Vec<(Pose, u16)> {
         let bins = self.params.angle_bins;
         if votes.len() != self.refs.len() * bins {
@@ -273,54 +309,29 @@ impl PpfModel {
         // visit the same model references, whose rows of vote cells then stay in the cache for
         // every partner of the group (the counts do not depend on the order of the votes).
         let ts = canonical(p, n);
-        let mut features: Vec<(Key, f64)> = partners
+        let mut features: Vec<(Key, u32)> = partners
             .iter()
             .filter_map(|(pb, nb)| {
                 let k = self
                     .params
                     .key(p, n, pb, &self.params.scene_partner_normal(n, nb))?;
-                Some((k, alpha(&ts.apply(pb))))
+                Some((k, turn(alpha(&ts.apply(pb)))))
             })
             .collect();
         features.sort_unstable_by_key(|&(k, _)| k);
-        // `touched[..n_touched]` lists the cells voted for. A vote walks ~10⁵ entries: the cell
-        // is written unconditionally and the count advanced when it was new, which spares a
-        // branch the processor cannot predict.
-        let mut n_touched = 0;
+        // A vote makes ~10⁵ increments: each is a bare read-modify-write of its cell (no list
+        // of the cells touched — that cost a store per increment and a scattered pass to reset
+        // them; the top cells are found by one linear, vectorised scan of the counts instead).
         for group in features.chunk_by(|a, b| a.0 == b.0) {
-            let entries = self.entries_of(group[0].0);
-            let need = n_touched + entries.len() * group.len();
-            if touched.len() < need {
-                touched.resize(need, 0);
-            }
-            for e in entries {
-                let (row, a_m) = (e.variant as usize * bins, e.alpha as f64);
+            for e in self.entries_of(group[0].0) {
+                let (row, a_m) = (e.variant as usize * bins, e.alpha);
                 for &(_, a_s) in group {
-                    let theta = wrap_angle(a_s - a_m);
-                    let cell = row + ((theta / (2.0 * PI) * bins as f64) as usize).min(bins - 1);
-                    let count = votes[cell];
-                    touched[n_touched] = cell as u32;
-                    n_touched += (count == 0) as usize;
-                    votes[cell] = count.saturating_add(1);
+                    let cell = row + turn_bin(a_s.wrapping_sub(a_m), bins);
+                    votes[cell] = votes[cell].saturating_add(1);
                 }
             }
         }
-        // The `top` cells by (count descending, cell ascending), resetting the counts on the way.
-        let mut cells: Vec<(u16, u32)> = Vec::with_capacity(top + 1);
-        let ahead = |x: &(u16, u32), y: &(u16, u32)| x.0 > y.0 || (x.0 == y.0 && x.1 < y.1);
-        for &c in &touched[..n_touched] {
-            let item = (votes[c as usize], c);
-            votes[c as usize] = 0;
-            if cells.len() < top || cells.last().is_some_and(|last| ahead(&item, last)) {
-                let at = cells
-                    .iter()
-                    .position(|y| ahead(&item, y))
-                    .unwrap_or(cells.len());
-                cells.insert(at, item);
-                cells.truncate(top);
-            }
-        }
-        cells
+        top_cells(votes, top)
             .into_iter()
             .map(|(count, cell)| {
                 let (v, bin) = (cell as usize / bins, cell as usize % bins);
@@ -336,18 +347,45 @@ impl PpfModel {
     }
 }
 
-/// `θ` taken to [0, 2π), equal to `θ.rem_euclid(2π)` for the differences of two angles in
-/// [−π, π] met here (without the software `fmod` it calls: one subtraction or addition, as
-/// `rem_euclid` does for |θ| < 2π; the rare other cases go through it).
-#[inline]
-fn wrap_angle(theta: f64) -> f64 {
-    if (0.0..TAU).contains(&theta) {
-        theta
-    } else if (-TAU..0.0).contains(&theta) {
-        theta + TAU
-    } else {
-        theta.rem_euclid(TAU)
+/// Cells scanned at once by [`top_cells`]: their maximum is one vectorised reduction.
+const SCAN_BLOCK: usize = 64;
+
+/// The `top` non-zero cells of `votes` as `(count, cell)`, by count descending then cell
+/// ascending, with every count reset to zero. Cells are met in ascending order, so a block
+/// whose largest count does not exceed the last kept one (once `top` are kept) holds none of
+/// them and is skipped after its reduction: almost every block, as a vote has a few peaks.
+fn top_cells(votes: &mut [u16], top: usize) -> Vec<(u16, u32)> {
+    let mut cells: Vec<(u16, u32)> = Vec::with_capacity(top + 1);
+    if top == 0 {
+        votes.fill(0);
+        return cells;
     }
+    for (b, block) in votes.chunks_mut(SCAN_BLOCK).enumerate() {
+        let most = block.iter().copied().fold(0, u16::max);
+        if most == 0 {
+            continue;
+        }
+        let floor = if cells.len() == top {
+            cells[top - 1].0
+        } else {
+            0
+        };
+        if most > floor {
+            for (k, &count) in block.iter().enumerate() {
+                // Strictly more than the last kept: an equal count comes at a higher cell.
+                if count > 0 && (cells.len() < top || count > cells[top - 1].0) {
+                    let at = cells
+                        .iter()
+                        .position(|y| count > y.0)
+                        .unwrap_or(cells.len());
+                    cells.insert(at, (count, (b * SCAN_BLOCK + k) as u32));
+                    cells.truncate(top);
+                }
+            }
+        }
+        block.fill(0);
+    }
+    cells
 }
 
 /// Up to `max` partners of scene point `a` among `candidates` (indices), chosen at random.
@@ -380,7 +418,12 @@ mod tests {
         let full = PpfModel::build(&pos, &nor, &all[..100], &all, both);
         let half = PpfModel::build(&pos, &nor, &all[..100], &all, PpfParams::for_diameter(0.16));
         let ratio = half.len() as f64 / full.len() as f64;
-        assert!((0.5..0.65).contains(&ratio), "{} of {}", half.len(), full.len());
+        assert!(
+            (0.5..0.65).contains(&ratio),
+            "{} of {}",
+            half.len(),
+            full.len()
+        );
         let truth = Pose {
             t: [0.2, -0.1, 0.4],
             q: rotation::normalize4(&[0.6, -0.3, 0.5, 0.2]),
@@ -394,10 +437,10 @@ mod tests {
                 (truth.apply(p), rotation::scale3(&n, flip.sign()))
             })
             .collect();
-        let (mut votes, mut touched) = (Vec::new(), Vec::new());
+        let mut votes = Vec::new();
         let (a, na) = scene[7];
         for table in [&full, &half] {
-            let (pose, count) = table.vote(&a, &na, &scene, 1, &mut votes, &mut touched)[0];
+            let (pose, count) = table.vote(&a, &na, &scene, 1, &mut votes)[0];
             assert!(count > 10);
             let dt = rotation::norm3(&rotation::sub3(&pose.t, &truth.t));
             let dr = rotation::rotation_distance(&pose.q, &truth.q);
@@ -458,17 +501,22 @@ mod tests {
             .iter()
             .zip(&dir)
             .map(|(p, d)| {
-                let tilt = [0.035 * rng.normal(), 0.035 * rng.normal(), 0.035 * rng.normal()];
-                let d = rotation::normalize3(&rotation::add3(&rotation::rotate(&truth.q, d), &tilt));
+                let tilt = [
+                    0.035 * rng.normal(),
+                    0.035 * rng.normal(),
+                    0.035 * rng.normal(),
+                ];
+                let d =
+                    rotation::normalize3(&rotation::add3(&rotation::rotate(&truth.q, d), &tilt));
                 (truth.apply(p), rotation::scale3(&d, rng.sign()))
             })
             .collect();
-        let (mut votes, mut touched) = (Vec::new(), Vec::new());
+        let mut votes = Vec::new();
         let (mut n_full, mut n_half) = (0u32, 0u32);
         for r in (0..scene.len()).step_by(17) {
             let (a, na) = scene[r];
             for (table, total) in [(&full, &mut n_full), (&half, &mut n_half)] {
-                let (pose, count) = table.vote(&a, &na, &scene, 1, &mut votes, &mut touched)[0];
+                let (pose, count) = table.vote(&a, &na, &scene, 1, &mut votes)[0];
                 let dt = rotation::norm3(&rotation::sub3(&pose.t, &truth.t));
                 let dr = rotation::rotation_distance(&pose.q, &truth.q);
                 if dt < 0.01 && dr < 0.2 {
@@ -477,7 +525,10 @@ mod tests {
             }
         }
         assert!(n_full > 0);
-        assert!(n_half as f64 >= 0.9 * n_full as f64, "canonical {n_half} votes, full {n_full}");
+        assert!(
+            n_half as f64 >= 0.9 * n_full as f64,
+            "canonical {n_half} votes, full {n_full}"
+        );
     }
 
     /// Points and outward normals on an ellipsoid of semi-axes 8, 4 and 3 cm.
@@ -513,17 +564,40 @@ mod tests {
             };
             let a_s = alpha(&ts.apply(pb));
             for e in model.entries_of(k) {
-                let theta = (a_s - e.alpha as f64).rem_euclid(2.0 * PI);
+                let a_m = e.alpha as f64 / 4_294_967_296.0 * 2.0 * PI;
+                let theta = (a_s - a_m).rem_euclid(2.0 * PI);
                 let bin = ((theta / (2.0 * PI) * bins as f64) as usize).min(bins - 1);
                 count[e.variant as usize * bins + bin] += 1;
             }
         }
         let mut order: Vec<usize> = (0..count.len()).filter(|&c| count[c] > 0).collect();
         order.sort_by(|&x, &y| count[y].cmp(&count[x]).then(x.cmp(&y)));
-        let (mut votes, mut touched) = (Vec::new(), Vec::new());
-        let top = model.vote(&p, &n, &scene, 5, &mut votes, &mut touched);
+        let mut votes = Vec::new();
+        let top = model.vote(&p, &n, &scene, 5, &mut votes);
         let want: Vec<u16> = order[..5].iter().map(|&c| count[c] as u16).collect();
         assert_eq!(top.iter().map(|t| t.1).collect::<Vec<_>>(), want);
+    }
+
+    /// The fixed-point turn difference bins an angle difference as the float computation
+    /// `⌊((a − b) mod 2π) / 2π · bins⌋` does, away from the bin edges (within 10 nrad).
+    #[test]
+    fn turn_differences_bin_like_angle_differences() {
+        let mut rng = Rng::stream(12, 0);
+        let bins = 30;
+        for _ in 0..100_000 {
+            let (a, b) = ((rng.uniform() - 0.5) * TAU, (rng.uniform() - 0.5) * TAU);
+            let x = (a - b).rem_euclid(TAU) / TAU * bins as f64;
+            if (x - x.round()).abs() < 1e-8 {
+                continue;
+            }
+            let want = (x as usize).min(bins - 1);
+            assert_eq!(turn_bin(turn(a).wrapping_sub(turn(b)), bins), want, "{a} {b}");
+        }
+        assert_eq!(turn(0.0), 0);
+        assert_eq!(turn(TAU), 0);
+        assert_eq!(turn(-1e-300), 0, "just below a whole turn is the angle 0");
+        assert_eq!(turn(PI), 1 << 31);
+        assert_eq!(turn(-PI), 1 << 31);
     }
 
     #[test]
@@ -557,9 +631,9 @@ mod tests {
                 )
             })
             .collect();
-        let (mut votes, mut touched) = (Vec::new(), Vec::new());
+        let mut votes = Vec::new();
         let (a, na) = scene[7];
-        let (pose, count) = model.vote(&a, &na, &scene, 1, &mut votes, &mut touched)[0];
+        let (pose, count) = model.vote(&a, &na, &scene, 1, &mut votes)[0];
         assert!(count > 10);
         let dt = rotation::norm3(&rotation::sub3(&pose.t, &truth.t));
         let dr = rotation::rotation_distance(&pose.q, &truth.q);

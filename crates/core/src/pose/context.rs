@@ -16,7 +16,6 @@ pub(super) struct Scratch {
     pub(super) picked: Vec<u32>,
     pub(super) partners: Vec<(Vec3, Vec3)>,
     pub(super) votes: Vec<u16>,
-    pub(super) touched: Vec<u32>,
 }
 
 /// Everything the chains share, built once per search.
@@ -28,7 +27,8 @@ pub(super) struct Context<'a> {
     pub(super) scoring: Scoring,
     pub(super) centroid: Vec3,
     pub(super) scene_tree: KdTree,
-    pub(super) ppf: Option<PpfModel>,
+    /// The model's point-pair table (shared with later searches of the same model).
+    pub(super) ppf: Option<std::sync::Arc<PpfModel>>,
     /// Verified point-pair hypotheses, best first (empty: none made).
     pub(super) pool: Vec<Pose>,
     /// Smooth scene segments of the verification (`None`: the search does not verify).
@@ -58,18 +58,16 @@ impl<'a> Context<'a> {
                 .step_by((mp.len() / params.model_references).max(1))
                 .collect();
             let partners: Vec<usize> = (0..mp.len()).step_by((mp.len() / 200).max(1)).collect();
-            crate::parallel::install(|| {
-                PpfModel::build(
-                    mp,
-                    model.orientations(),
-                    &refs,
-                    &partners,
-                    PpfParams {
-                        canonical_partner_sign: params.canonical_partner_sign,
-                        ..PpfParams::for_diameter(diameter)
-                    },
-                )
-            })
+            super::table_cache::TABLES.get(
+                mp,
+                model.orientations(),
+                &refs,
+                &partners,
+                PpfParams {
+                    canonical_partner_sign: params.canonical_partner_sign,
+                    ..PpfParams::for_diameter(diameter)
+                },
+            )
         });
         let scene_tree = KdTree::build(scene.positions());
         let segments = if params.verify {

@@ -79,14 +79,7 @@ impl Context<'_> {
                 .iter()
                 .map(|&i| (sp[i as usize], so[i as usize])),
         );
-        let mut v = ppf.vote(
-            &sp[a],
-            &so[a],
-            &scratch.partners,
-            top,
-            &mut scratch.votes,
-            &mut scratch.touched,
-        );
+        let mut v = ppf.vote(&sp[a], &so[a], &scratch.partners, top, &mut scratch.votes);
         v.retain(|&(_, c)| c >= 3);
         v
     }
