@@ -39,22 +39,16 @@ fn solve6(mut a: [[f64; 6]; 6], mut b: [f64; 6]) -> Option<[f64; 6]> {
 }
 
 /// Index of the point of `scene` (`tree` built on it) nearest to `p` among those within squared
-/// distance `max2`, if any. Only the leaves within the radius are visited: the pairing radius of
-/// the polish is a few bandwidths, so this is several times cheaper than an unbounded search.
+/// distance `max2`, if any ([`KdTree::nearest_within`]: only leaves within the shrinking radius
+/// of the best so far are visited).
 #[inline]
 fn nearest_within(tree: &KdTree, scene: &[Vec3], p: &Vec3, max2: f64) -> Option<usize> {
     let order = tree.order();
-    let mut best: Option<(f64, usize)> = None;
-    tree.for_each_leaf_near(p, max2, |start, end| {
-        for &i in &order[start..end] {
-            let q = &scene[i as usize];
-            let d2 = (q[0] - p[0]).powi(2) + (q[1] - p[1]).powi(2) + (q[2] - p[2]).powi(2);
-            if d2 <= max2 && best.is_none_or(|(b, _)| d2 < b) {
-                best = Some((d2, i as usize));
-            }
-        }
-    });
-    best.map(|(_, i)| i)
+    tree.nearest_within(p, max2, |k| {
+        let q = &scene[order[k] as usize];
+        (q[0] - p[0]).powi(2) + (q[1] - p[1]).powi(2) + (q[2] - p[2]).powi(2)
+    })
+    .map(|(k, _)| order[k] as usize)
 }
 
 /// Polish `x0` aligning `model` points onto the scene (`tree` built on `scene`, with `normals`).

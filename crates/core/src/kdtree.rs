@@ -10,6 +10,9 @@ use crate::rotation::Vec3;
 /// Points per leaf: small enough to prune, large enough to amortise the traversal (the leaf loop
 /// is vectorised, so larger leaves than usual pay: 32 measured best for 10⁴–10⁵ particles).
 pub const LEAF_SIZE: usize = 32;
+/// Points per leaf for nearest-neighbour queries within a bandwidth or two (the verification and
+/// ICP of the pose search): such a ball holds a handful of surface points.
+pub const NEAR_LEAF_SIZE: usize = 8;
 const NO_CHILD: u32 = u32::MAX;
 
 #[derive(Debug, Clone)]
@@ -30,13 +33,72 @@ pub struct KdTree {
 }
 
 impl KdTree {
-    /// Build over `points` (any order; at least one point).
+    /// Build over `points` (any order; at least one point), [`LEAF_SIZE`] points per leaf.
     pub fn build(points: &[Vec3]) -> KdTree {
-        assert!(!points.is_empty() && points.len() < u32::MAX as usize);
+        KdTree::with_leaf_size(points, LEAF_SIZE)
+    }
+
+    /// Build with at most `leaf_size` (≥ 1) points per leaf. Small leaves suit queries whose
+    /// ball holds a few points (nearest neighbours within a bandwidth or two: a leaf of 32
+    /// surface points spans ≈ 6 bandwidths, most of it outside such a ball).
+    pub fn with_leaf_size(points: &[Vec3], leaf_size: usize) -> KdTree {
+        assert!(!points.is_empty() && points.len() < u32::MAX as usize && leaf_size > 0);
         let mut order: Vec<u32> = (0..points.len() as u32).collect();
-        let mut nodes = Vec::with_capacity(2 * points.len() / LEAF_SIZE + 1);
-        build_node(points, &mut order, 0, &mut nodes);
+        let mut nodes = Vec::with_capacity(2 * points.len() / leaf_size + 1);
+        build_node(points, &mut order, 0, &mut nodes, leaf_size);
         KdTree { nodes, order }
+    }
+
+    /// The point nearest to `p` among those within squared distance `r2`: `(k, d2)` with `k`
+    /// its position in tree order and `d2` its squared distance, or `None`. `d2_of(k)` gives
+    /// the squared distance of the `k`-th point in tree order to `p` (the caller holds the
+    /// points, in whichever layout). Children are visited nearer first and pruned by the best
+    /// distance so far, so a query visits few leaves; of equidistant points the first met wins.
+    #[inline]
+    pub fn nearest_within(
+        &self,
+        p: &Vec3,
+        r2: f64,
+        mut d2_of: impl FnMut(usize) -> f64,
+    ) -> Option<(usize, f64)> {
+        let mut best: Option<(usize, f64)> = None;
+        let mut bound = r2;
+        // Node ids only (a box's distance is recomputed when popped: cheaper than a stack of
+        // pairs to initialise on every query).
+        let mut stack = [0u32; 64];
+        let mut top = 1;
+        while top > 0 {
+            top -= 1;
+            let id = stack[top];
+            let node = &self.nodes[id as usize];
+            if box_distance2(node, p) > bound {
+                continue;
+            }
+            if node.left == NO_CHILD {
+                for k in node.start as usize..node.end as usize {
+                    let d2 = d2_of(k);
+                    if d2 <= bound && best.is_none_or(|(_, b)| d2 < b) {
+                        best = Some((k, d2));
+                        bound = d2;
+                    }
+                }
+            } else {
+                let (l, r) = (node.left, node.right);
+                let dl = box_distance2(&self.nodes[l as usize], p);
+                let dr = box_distance2(&self.nodes[r as usize], p);
+                // Nearer child on top of the stack; a child beyond the bound is not pushed.
+                let (near, far) = if dl < dr { ((dl, l), (dr, r)) } else { ((dr, r), (dl, l)) };
+                if far.0 <= bound {
+                    stack[top] = far.1;
+                    top += 1;
+                }
+                if near.0 <= bound {
+                    stack[top] = near.1;
+                    top += 1;
+                }
+            }
+        }
+        best
     }
 
     /// Original indices of the points, in tree order.
@@ -78,7 +140,13 @@ fn box_distance2(node: &Node, p: &Vec3) -> f64 {
     d2
 }
 
-fn build_node(points: &[Vec3], order: &mut [u32], offset: usize, nodes: &mut Vec<Node>) -> u32 {
+fn build_node(
+    points: &[Vec3],
+    order: &mut [u32],
+    offset: usize,
+    nodes: &mut Vec<Node>,
+    leaf_size: usize,
+) -> u32 {
     let mut lo = [f64::INFINITY; 3];
     let mut hi = [f64::NEG_INFINITY; 3];
     for &i in order.iter() {
@@ -102,7 +170,7 @@ fn build_node(points: &[Vec3], order: &mut [u32], offset: usize, nodes: &mut Vec
         .max_by(|&a, &b| extent[a].total_cmp(&extent[b]))
         .unwrap();
     // Depth is bounded by log2(n) since splits are at the median; identical points stop early.
-    if order.len() <= LEAF_SIZE || extent[axis] == 0.0 {
+    if order.len() <= leaf_size || extent[axis] == 0.0 {
         return id;
     }
     let mid = order.len() / 2;
@@ -110,8 +178,8 @@ fn build_node(points: &[Vec3], order: &mut [u32], offset: usize, nodes: &mut Vec
         points[a as usize][axis].total_cmp(&points[b as usize][axis])
     });
     let (left_part, right_part) = order.split_at_mut(mid);
-    let left = build_node(points, left_part, offset, nodes);
-    let right = build_node(points, right_part, offset + mid, nodes);
+    let left = build_node(points, left_part, offset, nodes, leaf_size);
+    let right = build_node(points, right_part, offset + mid, nodes, leaf_size);
     nodes[id as usize].left = left;
     nodes[id as usize].right = right;
     id
@@ -159,6 +227,40 @@ mod tests {
                 .collect();
             assert_eq!(found, brute);
         }
+    }
+
+    /// The nearest point within a radius is the brute-force one (distance and, up to ties,
+    /// index), for small and large leaves; none when every point lies beyond the radius.
+    #[test]
+    fn nearest_within_is_the_brute_force_nearest() {
+        let mut rng = Rng::stream(8, 0);
+        let pts: Vec<Vec3> = (0..3000)
+            .map(|_| [rng.uniform(), rng.uniform(), 0.05 * rng.uniform()])
+            .collect();
+        for leaf in [1, 4, 8, 32] {
+            let tree = KdTree::with_leaf_size(&pts, leaf);
+            let order = tree.order();
+            for _ in 0..200 {
+                let q = [rng.uniform(), rng.uniform(), 0.05 * rng.uniform()];
+                let d2 = |p: &Vec3| (0..3).map(|j| (p[j] - q[j]).powi(2)).sum::<f64>();
+                let r2 = 0.03 * 0.03 * rng.uniform();
+                let got = tree.nearest_within(&q, r2, |k| d2(&pts[order[k] as usize]));
+                let brute = (0..pts.len())
+                    .map(|i| (d2(&pts[i]), i))
+                    .filter(|&(d, _)| d <= r2)
+                    .min_by(|a, b| a.0.total_cmp(&b.0));
+                match (got, brute) {
+                    (None, None) => {}
+                    (Some((k, d)), Some((bd, bi))) => {
+                        assert_eq!(d, bd, "leaf {leaf}");
+                        assert_eq!(order[k] as usize, bi, "leaf {leaf}");
+                    }
+                    other => panic!("leaf {leaf}: {other:?}"),
+                }
+            }
+        }
+        let tree = KdTree::with_leaf_size(&pts, 8);
+        assert_eq!(tree.nearest_within(&[5.0, 5.0, 5.0], 1.0, |_| 0.0), None);
     }
 
     #[test]

@@ -27,10 +27,13 @@
 //! only if its colour pair is also within `1.5 σ_c` of the scene particle's (the appearance
 //! factor above `e^{−1.1}`), as the pose score counts colour.
 
+mod reach;
+
 use crate::appearance::{self, ColourPair};
 use crate::density::R3S2Density;
 use crate::kdtree::KdTree;
 use crate::rotation::{self, Pose, Vec3};
+use reach::ReachGrid;
 
 /// Radii and angles of the verification, in metres and radians.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -84,6 +87,9 @@ pub struct SceneSegments {
     segment: Vec<u32>,
     /// Particles per segment.
     sizes: Vec<u32>,
+    /// Where a scene particle may lie within the explanation radius (most moved particles of a
+    /// wrong pose do not: they skip the kd-tree).
+    reach: ReachGrid,
     explain_cos: f64,
     /// Scene colours in tree order and the largest squared colour distance explained
     /// (`(1.5 σ_c)²`), when the scene has colours.
@@ -103,7 +109,11 @@ fn root(parent: &mut [u32], mut i: u32) -> u32 {
 impl SceneSegments {
     /// Segment `scene` (region growing over the kd-tree, deterministic).
     pub fn build(scene: &R3S2Density, params: VerifyParams) -> crate::Result<SceneSegments> {
-        SceneSegments::with_tree(scene, KdTree::build(scene.positions()), params)
+        SceneSegments::with_tree(
+            scene,
+            KdTree::with_leaf_size(scene.positions(), crate::kdtree::NEAR_LEAF_SIZE),
+            params,
+        )
     }
 
     /// The same with a kd-tree already built on the scene's positions (a search has one).
@@ -168,6 +178,7 @@ impl SceneSegments {
             (c, (1.5 * a.sigma_c()).powi(2))
         });
         Ok(SceneSegments {
+            reach: ReachGrid::new(&positions, params.explain_radius),
             colours,
             params,
             tree,
@@ -220,27 +231,21 @@ impl SceneSegments {
         n: &Vec3,
         c: Option<&ColourPair>,
     ) -> Option<(u32, usize)> {
+        if !self.reach.may_reach(p) {
+            return None;
+        }
         let r = self.params.explain_radius;
-        let mut best = (r * r, usize::MAX);
         let pos = &self.positions;
-        self.tree.for_each_leaf_near(p, best.0, |start, end| {
-            for j in start..end {
-                let q = &pos[j];
-                let d2 = (q[0] - p[0]).powi(2) + (q[1] - p[1]).powi(2) + (q[2] - p[2]).powi(2);
-                if d2 <= best.0 {
-                    best = (d2, j);
-                }
-            }
-        });
-        let j = best.1;
+        let (j, _) = self.tree.nearest_within(p, r * r, |k| {
+            let q = &pos[k];
+            (q[0] - p[0]).powi(2) + (q[1] - p[1]).powi(2) + (q[2] - p[2]).powi(2)
+        })?;
         let colour_ok = || match (c, &self.colours) {
             (Some(c), Some((sc, max_d2))) => appearance::distance2(c, &sc[j]) <= *max_d2,
             _ => true,
         };
-        (j != usize::MAX
-            && rotation::dot3(n, &self.normals[j]).abs() >= self.explain_cos
-            && colour_ok())
-        .then(|| (self.segment[j], j))
+        (rotation::dot3(n, &self.normals[j]).abs() >= self.explain_cos && colour_ok())
+            .then(|| (self.segment[j], j))
     }
 
     /// `V(x)` over the model particles `idx` (see the module docs); `scratch` is reusable

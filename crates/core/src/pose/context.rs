@@ -69,7 +69,9 @@ impl<'a> Context<'a> {
                 },
             )
         });
-        let scene_tree = KdTree::build(scene.positions());
+        // Small leaves: the tree serves nearest-neighbour queries within 1–2.5 σ_t (ICP and
+        // verification), besides the partners of the votes.
+        let scene_tree = KdTree::with_leaf_size(scene.positions(), crate::kdtree::NEAR_LEAF_SIZE);
         let segments = if params.verify {
             let k = scene.kernel();
             Some(SceneSegments::with_tree(
