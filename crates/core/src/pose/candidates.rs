@@ -5,12 +5,16 @@
 use super::context::Context;
 use super::ChainResult;
 use crate::parallel;
-use crate::rotation::{Pose, Vec3};
+use crate::rotation::{self, Pose, Vec3};
 use crate::verify::{SceneSegments, VerifyScratch};
 use rayon::prelude::*;
 
 /// Model particles ICP pairs with the scene (evenly spread).
 const ICP_POINTS: usize = 500;
+
+/// Candidates whose particles all lie within this many position bandwidths of another's after
+/// the wide ICP pass are polished once (a quarter voxel: far inside the narrow passes' basin).
+const SAME_POSE_BANDWIDTHS: f64 = 0.25;
 
 impl Context<'_> {
     /// `pose` with its pose score on the model particles `all`.
@@ -56,6 +60,12 @@ impl Context<'_> {
 
     /// Verification: the chains' bests and the best hypotheses (a chain's objective may lead it
     /// off the true pose onto clutter), each ICP-polished, ordered by `V` on every particle.
+    ///
+    /// Candidates that the wide ICP pass brings to the same pose (every model particle within
+    /// [`SAME_POSE_BANDWIDTHS`] σ_t of where the other puts it) would end the narrow passes at
+    /// the same pose too: chains mostly converge to the same mode, so the narrow passes and the
+    /// final scores run once per distinct pose, and a repeat takes the result of the first of
+    /// its kind (the output keeps one row per candidate).
     fn verify_candidates(
         &self,
         segs: &SceneSegments,
@@ -72,23 +82,52 @@ impl Context<'_> {
                 .copied(),
         );
         let st = self.scene.kernel().sigma_t;
-        let mut verified: Vec<(usize, ChainResult)> = parallel::install(|| {
+        // Wide pass: pairs within 2.5 σ_t converge from afar (kept if V rises).
+        let coarse: Vec<(Pose, f64)> = parallel::install(|| {
             candidates
                 .par_iter()
-                .enumerate()
-                .map_init(VerifyScratch::default, |counts, (k, &pose)| {
-                    let mut v = segs.score(self.model, &pose, all, counts);
-                    let mut best = pose;
+                .map_init(VerifyScratch::default, |counts, &pose| {
+                    let v = segs.score(self.model, &pose, all, counts);
+                    if iterations == 0 {
+                        return (pose, v);
+                    }
+                    let wide = self.icp(icp_points, pose, 2.5 * st, iterations);
+                    let vw = segs.score(self.model, &wide, all, counts);
+                    if vw >= v {
+                        (wide, vw)
+                    } else {
+                        (pose, v)
+                    }
+                })
+                .collect()
+        });
+        let radius = self.model_radius();
+        // The first candidate of each distinct pose, and each candidate's kind (its index there).
+        let mut distinct: Vec<usize> = Vec::with_capacity(coarse.len());
+        let mut kind: Vec<usize> = Vec::with_capacity(coarse.len());
+        for (k, (pose, _)) in coarse.iter().enumerate() {
+            let tolerance = SAME_POSE_BANDWIDTHS * st;
+            match distinct
+                .iter()
+                .position(|&i| self.same_pose(&coarse[i].0, pose, radius, tolerance))
+            {
+                Some(j) => kind.push(j),
+                None => {
+                    kind.push(distinct.len());
+                    distinct.push(k);
+                }
+            }
+        }
+        let polished: Vec<ChainResult> = parallel::install(|| {
+            distinct
+                .par_iter()
+                .map_init(VerifyScratch::default, |counts, &k| {
+                    let (mut best, mut v) = coarse[k];
                     if iterations > 0 {
-                        // Pairs within 2.5 σ_t converge from afar (kept if V rises) ...
-                        let coarse = self.icp(icp_points, pose, 2.5 * st, iterations);
-                        let vc = segs.score(self.model, &coarse, all, counts);
-                        if vc >= v {
-                            (best, v) = (coarse, vc);
-                        }
-                        // ... but let clutter and the occluder pull the pose by millimetres:
-                        // pairs within 1.5 then 1 σ_t remove that bias (median ADD on the
-                        // benchmark 2.3 → 1.5 mm), kept unless V drops by more than 2 %.
+                        // ... but clutter and the occluder within the wide pairs pull the pose
+                        // by millimetres: pairs within 1.5 then 1 σ_t remove that bias (median
+                        // ADD on the benchmark 2.3 → 1.5 mm), kept unless V drops by more than
+                        // 2 %.
                         let fine = self.icp(
                             icp_points,
                             self.icp(icp_points, best, 1.5 * st, iterations / 2),
@@ -100,14 +139,15 @@ impl Context<'_> {
                             (best, v) = (fine, vf);
                         }
                     }
-                    let r = ChainResult {
+                    ChainResult {
                         verification: Some(v),
                         ..self.rescore(best, all)
-                    };
-                    (k, r)
+                    }
                 })
                 .collect()
         });
+        let mut verified: Vec<(usize, ChainResult)> =
+            kind.iter().map(|&j| polished[j]).enumerate().collect();
         verified.sort_by(|a, b| {
             let (va, vb) = (
                 a.1.verification.unwrap_or(0.0),
@@ -116,6 +156,23 @@ impl Context<'_> {
             vb.total_cmp(&va).then(a.0.cmp(&b.0))
         });
         verified.into_iter().map(|(_, r)| r).collect()
+    }
+
+    /// Largest distance of a model particle from the model's centroid (m).
+    fn model_radius(&self) -> f64 {
+        self.model
+            .positions()
+            .iter()
+            .map(|p| rotation::norm3(&rotation::sub3(p, &self.centroid)))
+            .fold(0.0, f64::max)
+    }
+
+    /// Whether `a` and `b` put every model particle within `tolerance` metres of each other:
+    /// a particle at distance ≤ `radius` from the centroid `c` moves between them by at most
+    /// `|a(c) − b(c)| + θ · radius`, `θ` the angle between their rotations.
+    fn same_pose(&self, a: &Pose, b: &Pose, radius: f64, tolerance: f64) -> bool {
+        let shift = rotation::norm3(&rotation::sub3(&a.apply(&self.centroid), &b.apply(&self.centroid)));
+        shift + rotation::rotation_distance(&a.q, &b.q) * radius <= tolerance
     }
 
     /// Without verification: ICP polish of the best pose, kept unless it lowers the score by more
