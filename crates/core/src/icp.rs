@@ -69,8 +69,14 @@ pub fn point_to_plane(
         let mut a = [[0.0; 6]; 6];
         let mut b = [0.0; 6];
         let mut pairs = 0;
+        // One rotation matrix per iteration: 9 multiplications a point instead of 18.
+        let (r, t) = (
+            crate::rotation::matrix(&x.q),
+            nalgebra::Vector3::new(x.t[0], x.t[1], x.t[2]),
+        );
         for m in model {
-            let p = x.apply(m);
+            let p = r * nalgebra::Vector3::new(m[0], m[1], m[2]) + t;
+            let p = [p.x, p.y, p.z];
             let Some(j) = nearest_within(tree, scene, &p, max2) else {
                 continue;
             };

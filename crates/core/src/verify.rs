@@ -33,6 +33,7 @@ use crate::appearance::{self, ColourPair};
 use crate::density::R3S2Density;
 use crate::kdtree::KdTree;
 use crate::rotation::{self, Pose, Vec3};
+use nalgebra::Vector3;
 use reach::ReachGrid;
 
 /// Radii and angles of the verification, in metres and radians.
@@ -224,11 +225,12 @@ impl SceneSegments {
     /// The segment explaining a scene-frame particle `(p, n)` of colour `c`, if any: its nearest
     /// scene particle within `r_e`, when their normals agree within `θ_e` (and their colours
     /// within `1.5 σ_c`, when both have one).
+    /// `n` computes the particle's normal, needed only when a scene particle is near.
     #[inline]
     fn explaining_segment(
         &self,
         p: &Vec3,
-        n: &Vec3,
+        n: impl FnOnce() -> Vec3,
         c: Option<&ColourPair>,
     ) -> Option<(u32, usize)> {
         if !self.reach.may_reach(p) {
@@ -244,7 +246,7 @@ impl SceneSegments {
             (Some(c), Some((sc, max_d2))) => appearance::distance2(c, &sc[j]) <= *max_d2,
             _ => true,
         };
-        (rotation::dot3(n, &self.normals[j]).abs() >= self.explain_cos && colour_ok())
+        (rotation::dot3(&n(), &self.normals[j]).abs() >= self.explain_cos && colour_ok())
             .then(|| (self.segment[j], j))
     }
 
@@ -281,11 +283,18 @@ impl SceneSegments {
         let (mp, mo) = (model.positions(), model.orientations());
         let colours = model.appearance().filter(|_| self.colours.is_some());
         let mut touched: Vec<u32> = Vec::new();
+        // One rotation matrix per pose: 9 multiplications a vector instead of the quaternion's 18.
+        let r = rotation::matrix(&x.q);
+        let t = Vector3::new(x.t[0], x.t[1], x.t[2]);
+        let turn = |v: &Vec3| r * Vector3::new(v[0], v[1], v[2]);
         for &i in idx {
-            let p = x.apply(&mp[i as usize]);
-            let n = rotation::rotate(&x.q, &mo[i as usize]);
+            let p = turn(&mp[i as usize]) + t;
+            let n = || {
+                let n = turn(&mo[i as usize]);
+                [n.x, n.y, n.z]
+            };
             let c = colours.map(|a| a.colour(i as usize));
-            if let Some((s, j)) = self.explaining_segment(&p, &n, c) {
+            if let Some((s, j)) = self.explaining_segment(&[p.x, p.y, p.z], n, c) {
                 let s = s as usize;
                 if counts[s] == 0 {
                     touched.push(s as u32);
