@@ -390,7 +390,8 @@ def test_stage_seconds_account_for_the_search(bunny_model, bunny_scenes, bunny):
 
 
 def test_fast_matches_thorough_on_the_true_pose(bunny, bunny_model, bunny_scenes):
-    """The ``fast`` preset's table holds one sign per partner normal where ``thorough`` holds both:
+    """The ``fast`` preset's table holds one sign per partner normal where ``thorough`` holds both
+    (and ``fast`` skips the greedy refinement that ICP supersedes):
     the true correspondences vote alike, so both find the pose (ADD < 0.1 D) and their estimates
     agree to within the ICP's precision (a few millimetres, ≪ the success threshold)."""
     diameter = visual.cloud_diameter(bunny.vertices)
@@ -403,6 +404,8 @@ def test_fast_matches_thorough_on_the_true_pose(bunny, bunny_model, bunny_scenes
     for est in (fast, thorough):
         assert add_error(est.pose, sc.pose_gt, points) < 0.1 * diameter
     assert add_error(fast.pose, thorough.pose, points) < 0.5 * voxel
-    # The thorough preset is the fast one with both partner signs and 600 steps, nothing else.
-    again = estimate_pose(bunny_model, scene, seed=5, method="fast", canonical_partner_sign=False, steps=600)
+    # The thorough preset is the fast one with both partner signs, 600 steps and the greedy
+    # refinement of the two best chains, nothing else.
+    again = estimate_pose(bunny_model, scene, seed=5, method="fast", canonical_partner_sign=False, steps=600,
+                          refine_steps=300)
     assert again.pose.tolist() == thorough.pose.tolist()

@@ -11,12 +11,13 @@ MCMC with parallel chains in the Rust core. Three presets:
   scores (each model particle contributes ``min(s(x)/s_sat, 1)``, ``s_sat`` half the scene's
   median self-density, so the score is the fraction of the model the scene supports and dense
   clutter cannot outweigh a partly seen object), delayed acceptance on a 48-particle screen,
-  150 particles per score, 400 steps per chain, a greedy refinement of the two best chains, then
-  the chains' bests and the 8 best hypotheses polished by point-to-plane ICP and ordered by
-  verification (``verify=False`` skips it). ``docs/vision.md`` explains each stage and why;
-* ``method="thorough"`` — ``fast`` as it was before its speed-up (600 steps per chain, a
-  point-pair table with both signs of every partner normal): kept for comparison
-  (``benches/bench_pose.py``).
+  150 particles per score, 400 steps per chain, then the chains' bests and the 8 best
+  hypotheses polished by point-to-plane ICP and ordered by verification (``verify=False`` skips
+  it); no greedy refinement of the chains (the ICP polish supersedes it; ``refine_steps=300``
+  restores it). ``docs/vision.md`` explains each stage and why;
+* ``method="thorough"`` — ``fast`` as it was before its speed-up (600 steps per chain, a greedy
+  refinement of the two best chains, a point-pair table with both signs of every partner
+  normal): kept for comparison (``benches/bench_pose.py``).
 
 :attr:`PoseEstimate.stage_seconds` tells where a search's time went.
 
@@ -146,7 +147,8 @@ def estimate_pose(model: R3S2Density, scene: R3S2Density, *, chains: int = 8, se
     (``appearance``; see ``docs/vision.md``), else they are purely geometric. A
     :class:`graspdens.hierarchy.HierarchicalModel` is located by belief propagation on its tree
     instead (:func:`graspdens.hierarchy.estimate_pose_hierarchical`, ``docs/hierarchy.md``;
-    ``chains``, ``method`` and ``refine`` then apply to its optional flat search)."""
+    ``chains``, ``method`` and ``refine`` then apply to its optional flat search).
+    ``refine=False`` sets ``refine_steps=0`` (the ``fast`` preset has no refinement already)."""
     from .hierarchy.model import HierarchicalModel
 
     if isinstance(model, HierarchicalModel):

@@ -173,10 +173,11 @@ impl PoseSearch {
     /// The project's defaults: a pool of point-pair-vote hypotheses from 600 scene points (of
     /// object-sized segments) ranked by segment coverage, robust (saturated) scores, a
     /// 48-particle delayed-acceptance screen, 150 particles per score, 400 steps per chain (the
-    /// chains start from verified hypotheses: 600 solved no more benchmark scenes), a greedy
-    /// refinement of the two best chains, and the verification of the chains' bests and the
-    /// best hypotheses after an ICP polish; the point-pair table holds one canonical sign per
-    /// partner normal.
+    /// chains start from verified hypotheses: 600 solved no more benchmark scenes), and the
+    /// verification of the chains' bests and the best hypotheses after an ICP polish; the
+    /// point-pair table holds one canonical sign per partner normal. No greedy refinement of
+    /// the chains: the ICP polish that follows supersedes it (without it the benchmark solved
+    /// the same moderate and hard scenes and one more extreme one, for a tenth less time).
     pub fn fast(model_len: usize, diameter: f64, scene_bandwidth: f64, seed: u64) -> PoseSearch {
         PoseSearch {
             chains: 8,
@@ -185,7 +186,7 @@ impl PoseSearch {
             screen_points: 48,
             independent_fraction: 0.3,
             proposals: Proposals::PointPairs,
-            refine_steps: 300,
+            refine_steps: 0,
             saturation: 0.5,
             anchors: 600,
             pool_size: 64,
@@ -198,8 +199,9 @@ impl PoseSearch {
     }
 
     /// The `fast` preset as it was before the speed-up of issue 10 (kept to compare with, and
-    /// for whoever wants the larger search): 600 steps per chain, and the point-pair table holds
-    /// both signs of every partner normal.
+    /// for whoever wants the larger search): 600 steps per chain, a greedy refinement of the two
+    /// best chains (300 steps), and the point-pair table holds both signs of every partner
+    /// normal.
     pub fn thorough(
         model_len: usize,
         diameter: f64,
@@ -208,6 +210,7 @@ impl PoseSearch {
     ) -> PoseSearch {
         PoseSearch {
             steps: 600,
+            refine_steps: 300,
             canonical_partner_sign: false,
             ..PoseSearch::fast(model_len, diameter, scene_bandwidth, seed)
         }
