@@ -87,7 +87,11 @@ impl KdTree {
                 let dl = box_distance2(&self.nodes[l as usize], p);
                 let dr = box_distance2(&self.nodes[r as usize], p);
                 // Nearer child on top of the stack; a child beyond the bound is not pushed.
-                let (near, far) = if dl < dr { ((dl, l), (dr, r)) } else { ((dr, r), (dl, l)) };
+                let (near, far) = if dl < dr {
+                    ((dl, l), (dr, r))
+                } else {
+                    ((dr, r), (dl, l))
+                };
                 if far.0 <= bound {
                     stack[top] = far.1;
                     top += 1;

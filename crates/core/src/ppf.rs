@@ -591,7 +591,11 @@ mod tests {
                 continue;
             }
             let want = (x as usize).min(bins - 1);
-            assert_eq!(turn_bin(turn(a).wrapping_sub(turn(b)), bins), want, "{a} {b}");
+            assert_eq!(
+                turn_bin(turn(a).wrapping_sub(turn(b)), bins),
+                want,
+                "{a} {b}"
+            );
         }
         assert_eq!(turn(0.0), 0);
         assert_eq!(turn(TAU), 0);

@@ -171,7 +171,10 @@ impl Context<'_> {
     /// a particle at distance ≤ `radius` from the centroid `c` moves between them by at most
     /// `|a(c) − b(c)| + θ · radius`, `θ` the angle between their rotations.
     fn same_pose(&self, a: &Pose, b: &Pose, radius: f64, tolerance: f64) -> bool {
-        let shift = rotation::norm3(&rotation::sub3(&a.apply(&self.centroid), &b.apply(&self.centroid)));
+        let shift = rotation::norm3(&rotation::sub3(
+            &a.apply(&self.centroid),
+            &b.apply(&self.centroid),
+        ));
         shift + rotation::rotation_distance(&a.q, &b.q) * radius <= tolerance
     }
 

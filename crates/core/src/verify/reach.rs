@@ -107,7 +107,11 @@ mod tests {
         let grid = ReachGrid::new(&pts, r);
         let (mut far, mut far_marked) = (0, 0);
         for _ in 0..20_000 {
-            let q = [1.2 * rng.uniform() - 0.1, 1.2 * rng.uniform() - 0.1, 0.4 * rng.uniform() - 0.1];
+            let q = [
+                1.2 * rng.uniform() - 0.1,
+                1.2 * rng.uniform() - 0.1,
+                0.4 * rng.uniform() - 0.1,
+            ];
             let d = pts
                 .iter()
                 .map(|p| (0..3).map(|k| (p[k] - q[k]).powi(2)).sum::<f64>().sqrt())
