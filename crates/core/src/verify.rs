@@ -27,10 +27,14 @@
 //! only if its colour pair is also within `1.5 σ_c` of the scene particle's (the appearance
 //! factor above `e^{−1.1}`), as the pose score counts colour.
 
+mod reach;
+
 use crate::appearance::{self, ColourPair};
 use crate::density::R3S2Density;
 use crate::kdtree::KdTree;
 use crate::rotation::{self, Pose, Vec3};
+use nalgebra::Vector3;
+use reach::ReachGrid;
 
 /// Radii and angles of the verification, in metres and radians.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -84,6 +88,9 @@ pub struct SceneSegments {
     segment: Vec<u32>,
     /// Particles per segment.
     sizes: Vec<u32>,
+    /// Where a scene particle may lie within the explanation radius (most moved particles of a
+    /// wrong pose do not: they skip the kd-tree).
+    reach: ReachGrid,
     explain_cos: f64,
     /// Scene colours in tree order and the largest squared colour distance explained
     /// (`(1.5 σ_c)²`), when the scene has colours.
@@ -103,7 +110,11 @@ fn root(parent: &mut [u32], mut i: u32) -> u32 {
 impl SceneSegments {
     /// Segment `scene` (region growing over the kd-tree, deterministic).
     pub fn build(scene: &R3S2Density, params: VerifyParams) -> crate::Result<SceneSegments> {
-        SceneSegments::with_tree(scene, KdTree::build(scene.positions()), params)
+        SceneSegments::with_tree(
+            scene,
+            KdTree::with_leaf_size(scene.positions(), crate::kdtree::NEAR_LEAF_SIZE),
+            params,
+        )
     }
 
     /// The same with a kd-tree already built on the scene's positions (a search has one).
@@ -168,6 +179,7 @@ impl SceneSegments {
             (c, (1.5 * a.sigma_c()).powi(2))
         });
         Ok(SceneSegments {
+            reach: ReachGrid::new(&positions, params.explain_radius),
             colours,
             params,
             tree,
@@ -213,34 +225,29 @@ impl SceneSegments {
     /// The segment explaining a scene-frame particle `(p, n)` of colour `c`, if any: its nearest
     /// scene particle within `r_e`, when their normals agree within `θ_e` (and their colours
     /// within `1.5 σ_c`, when both have one).
+    /// `n` computes the particle's normal, needed only when a scene particle is near.
     #[inline]
     fn explaining_segment(
         &self,
         p: &Vec3,
-        n: &Vec3,
+        n: impl FnOnce() -> Vec3,
         c: Option<&ColourPair>,
     ) -> Option<(u32, usize)> {
+        if !self.reach.may_reach(p) {
+            return None;
+        }
         let r = self.params.explain_radius;
-        let mut best = (r * r, usize::MAX);
         let pos = &self.positions;
-        self.tree.for_each_leaf_near(p, best.0, |start, end| {
-            for j in start..end {
-                let q = &pos[j];
-                let d2 = (q[0] - p[0]).powi(2) + (q[1] - p[1]).powi(2) + (q[2] - p[2]).powi(2);
-                if d2 <= best.0 {
-                    best = (d2, j);
-                }
-            }
-        });
-        let j = best.1;
+        let (j, _) = self.tree.nearest_within(p, r * r, |k| {
+            let q = &pos[k];
+            (q[0] - p[0]).powi(2) + (q[1] - p[1]).powi(2) + (q[2] - p[2]).powi(2)
+        })?;
         let colour_ok = || match (c, &self.colours) {
             (Some(c), Some((sc, max_d2))) => appearance::distance2(c, &sc[j]) <= *max_d2,
             _ => true,
         };
-        (j != usize::MAX
-            && rotation::dot3(n, &self.normals[j]).abs() >= self.explain_cos
-            && colour_ok())
-        .then(|| (self.segment[j], j))
+        (rotation::dot3(&n(), &self.normals[j]).abs() >= self.explain_cos && colour_ok())
+            .then(|| (self.segment[j], j))
     }
 
     /// `V(x)` over the model particles `idx` (see the module docs); `scratch` is reusable
@@ -276,11 +283,18 @@ impl SceneSegments {
         let (mp, mo) = (model.positions(), model.orientations());
         let colours = model.appearance().filter(|_| self.colours.is_some());
         let mut touched: Vec<u32> = Vec::new();
+        // One rotation matrix per pose: 9 multiplications a vector instead of the quaternion's 18.
+        let r = rotation::matrix(&x.q);
+        let t = Vector3::new(x.t[0], x.t[1], x.t[2]);
+        let turn = |v: &Vec3| r * Vector3::new(v[0], v[1], v[2]);
         for &i in idx {
-            let p = x.apply(&mp[i as usize]);
-            let n = rotation::rotate(&x.q, &mo[i as usize]);
+            let p = turn(&mp[i as usize]) + t;
+            let n = || {
+                let n = turn(&mo[i as usize]);
+                [n.x, n.y, n.z]
+            };
             let c = colours.map(|a| a.colour(i as usize));
-            if let Some((s, j)) = self.explaining_segment(&p, &n, c) {
+            if let Some((s, j)) = self.explaining_segment(&[p.x, p.y, p.z], n, c) {
                 let s = s as usize;
                 if counts[s] == 0 {
                     touched.push(s as u32);
