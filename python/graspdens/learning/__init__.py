@@ -32,7 +32,7 @@ from .reach import REJECTIONS, ReachModel, feasible_grasps
 from .robot import NO_FEASIBLE_GRASP, GraspChoice, RobotAttempt, RobotScenario, choose_grasp
 from .robot_session import SessionResult, load_session, robot_session
 from .runners import FunctionRunner, SimulatorRunner
-from .session import ROBOT_APPROACH_TILT, ROBOT_TABLE, learn
+from .session import ROBOT_APPROACH_TILT, ROBOT_LEARNING_MARGIN, ROBOT_TABLE, learn, robot_simulator_options
 from .store import RunConfigError, Trials, load_trials
 from .weights import balance_log_weights, log_mixture, success_integral, truncate_log_weights
 
@@ -46,4 +46,5 @@ __all__ = [
     "vision_density", "LearnedObject", "Part", "candidate_parts", "bhattacharyya",
     "rank_parts", "generalized_density", "SessionResult", "load_session", "robot_session",
     "object_tabletop_density", "tabletop_density", "ROBOT_TABLE", "ROBOT_APPROACH_TILT",
+    "ROBOT_LEARNING_MARGIN", "robot_simulator_options",
 ]

@@ -11,7 +11,8 @@ import argparse
 import json
 import sys
 
-from .session import DEFAULT_EVALUATION, DEFAULT_ROUNDS, DEFAULT_TRIALS, ROBOT_APPROACH_TILT, ROBOT_TABLE
+from .session import (DEFAULT_EVALUATION, DEFAULT_ROUNDS, DEFAULT_TRIALS, ROBOT_APPROACH_TILT, ROBOT_LEARNING_MARGIN,
+                      robot_simulator_options)
 
 __all__ = ["add_parser"]
 
@@ -37,6 +38,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         "exploration starts from the tabletop initial density (surface points, approaches "
                         "within the arm's cone, hands clear of the table) and grasps approaching from below "
                         "the horizontal fail unexecuted (docs/robot.md)")
+    p.add_argument("--learning-margin", type=float, default=ROBOT_LEARNING_MARGIN, metavar="DEPS",
+                   help="with --robot: a trial counts as a success for learning when ε > 0.05 + DEPS, so "
+                        "the learned grasps keep ε above the execution threshold under pose error "
+                        f"(default {ROBOT_LEARNING_MARGIN}; 0 learns at the threshold itself; docs/robot.md)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run_learn_command)
     return p
@@ -49,8 +54,9 @@ def run_learn_command(args) -> int:
     from .store import RunConfigError
 
     out = Path(args.out) if args.out else Path("out/learn") / Path(args.object).stem
-    robot = dict(simulator_options={"table": ROBOT_TABLE}, max_approach_tilt=ROBOT_APPROACH_TILT) if args.robot else {}
     try:
+        robot = dict(simulator_options=robot_simulator_options(args.learning_margin),
+                     max_approach_tilt=ROBOT_APPROACH_TILT) if args.robot else {}
         res = learn(args.object, trials=args.trials, rounds=args.rounds, out=out, seed=args.seed,
                     workers=args.workers, evaluation=args.evaluation, bandwidth=args.bandwidth,
                     progress=not args.no_progress, **robot)
