@@ -166,6 +166,18 @@ def _others(part: Part, library: Sequence[LearnedObject]) -> list[LearnedObject]
     return others
 
 
+def _alignment_on(part: Part, o: LearnedObject, alignments: Mapping[str, PartAlignment | None] | None,
+                  *, c: float, seed: int, refined: bool) -> PartAlignment | None:
+    """The given alignment of ``part`` on ``o`` (from :func:`library_alignments`), else a fresh
+    one with ``seed``; None where the part aligns nowhere on ``o``."""
+    if alignments is not None and o.name in alignments:
+        return alignments[o.name]
+    try:
+        return refined_alignment_of(part, o.visual, c=c, seed=seed, refined=refined)
+    except NoAlignmentError:
+        return None
+
+
 def library_alignments(part: Part, library: Sequence[LearnedObject], *, c: float = DEFAULT_C,
                        seed: int = 0, refined: bool = True,
                        options: Mapping | None = None) -> dict[str, PartAlignment | None]:
@@ -194,12 +206,8 @@ def refined_generality(part: Part, library: Sequence[LearnedObject], *, c: float
     values, errors = [], []
     for o in _others(part, library):
         s = _object_seed(seed, o.name)
-        try:
-            al = alignments[o.name] if alignments is not None and o.name in alignments else \
-                refined_alignment_of(part, o.visual, c=c, seed=s, refined=refined)
-            if al is None:
-                raise NoAlignmentError(o.name)
-        except NoAlignmentError:
+        al = _alignment_on(part, o, alignments, c=c, seed=s, refined=refined)
+        if al is None:
             values.append(0.0)
             errors.append(0.0)
             continue
@@ -222,12 +230,8 @@ def library_trials(part: Part, library: Sequence[LearnedObject], simulate: Calla
     out = []
     for o in _others(part, library):
         s = _object_seed(seed, o.name)
-        try:
-            al = alignments[o.name] if alignments is not None and o.name in alignments else \
-                refined_alignment_of(part, o.visual, c=c, seed=s, refined=refined)
-            if al is None:
-                raise NoAlignmentError(o.name)
-        except NoAlignmentError:
+        al = _alignment_on(part, o, alignments, c=c, seed=s, refined=refined)
+        if al is None:
             out.append(TransferOutcome(o.name, 0, 0))
             continue
         h = executed_transfer([al], o.visual, bandwidths=bandwidths, n=n, seed=s, refined=refined)
