@@ -286,6 +286,24 @@ mod tests {
     use crate::manifold::Quaternion;
     use crate::rng::Rng;
 
+    /// The dispatched sum at `(p, ob)`, after checking that the portable build and the sum
+    /// without the single-precision pre-test give the same bits.
+    fn agreed_sum(
+        grid: &CellGrid,
+        cols: &Columns,
+        narrow: Option<&NarrowColumns>,
+        k: &Kernel<Quaternion>,
+        p: &Vec3,
+        ob: &[f64; 4],
+    ) -> f64 {
+        let fast = gaussian(grid, cols, narrow, k, p, ob);
+        let portable = gaussian_portable(grid, cols, narrow, k, p, ob);
+        let unfiltered = gaussian(grid, cols, None, k, p, ob);
+        assert_eq!(fast.to_bits(), portable.to_bits());
+        assert_eq!(fast.to_bits(), unfiltered.to_bits());
+        fast
+    }
+
     /// The AVX2 build and the portable build give the same bits (no contraction, same order);
     /// with and without the single-precision pre-test too; and all equal the plain sum of the
     /// kept kernels. Also far from the origin and at a sharp orientation kernel, where the
@@ -338,11 +356,7 @@ mod tests {
             } else {
                 Quaternion::sample_uniform(&mut rng)
             };
-            let fast = gaussian(&grid, &cols, slots.narrow.as_ref(), &k, &p, &ob);
-            let portable = gaussian_portable(&grid, &cols, slots.narrow.as_ref(), &k, &p, &ob);
-            let unfiltered = gaussian(&grid, &cols, None, &k, &p, &ob);
-            assert_eq!(fast.to_bits(), portable.to_bits());
-            assert_eq!(fast.to_bits(), unfiltered.to_bits());
+            let fast = agreed_sum(&grid, &cols, slots.narrow.as_ref(), &k, &p, &ob);
             // The plain sum over every particle with the same truncation, in input order.
             let mut plain = 0.0;
             for s in 0..n {
@@ -407,11 +421,7 @@ mod tests {
         let slots = SlotColumns::new(&grid, |i| (pos[i], ori[i], w[i]), &k);
         assert!(slots.narrow.is_some());
         let cols = slots.view();
-        let fast = gaussian(&grid, &cols, slots.narrow.as_ref(), &k, &p, &ob);
-        let portable = gaussian_portable(&grid, &cols, slots.narrow.as_ref(), &k, &p, &ob);
-        let unfiltered = gaussian(&grid, &cols, None, &k, &p, &ob);
-        assert_eq!(fast.to_bits(), portable.to_bits());
-        assert_eq!(fast.to_bits(), unfiltered.to_bits());
+        let fast = agreed_sum(&grid, &cols, slots.narrow.as_ref(), &k, &p, &ob);
         // The exact test's own verdicts: every constructed term on its intended side.
         let mut plain = 0.0;
         let mut kept = 0;
