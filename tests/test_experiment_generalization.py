@@ -89,6 +89,8 @@ def test_report_has_the_tables_and_figures(tiny_run):
     text = (tiny_run.out / "report.md").read_text()
     for needle in ("Table 5.1", "Table 5.2", "Table 5.3", "37.9 %", "σ_t = 10 mm, σ_r = 0.3 rad"):
         assert needle in text
+    # One round is the thesis' single batch, and the report says so (not "in 1 rounds").
+    assert f"one batch of {TINY['trials']} trials drawn from the initial density" in text
     for rel in tiny_run.figures.values():
         assert (tiny_run.out / rel).stat().st_size > 1000
         assert rel in text

@@ -56,9 +56,12 @@ def report_text(result) -> str:
              "generalization`; method in docs/generalization.md).", "",
              "## Configuration", "",
              f"- objects: {', '.join(cfg.objects)}; seed {cfg.seed}",
-             f"- each exploration: {cfg.trials} trials in {cfg.rounds} rounds (round 0 — the trials drawn "
-             f"from the initial density, compared below — holds {cfg.trials // cfg.rounds}), then "
-             f"{cfg.evaluation} evaluation trials of the learned density",
+             (f"- each exploration: {cfg.trials} trials in {cfg.rounds} rounds (round 0 — the trials drawn "
+              f"from the initial density, compared below — holds {cfg.trials // cfg.rounds}), then "
+              if cfg.rounds > 1 else
+              f"- each exploration: one batch of {cfg.trials} trials drawn from the initial density (the "
+              f"thesis' protocol; compared below), then ")
+             + f"{cfg.evaluation} evaluation trials of the learned density",
              f"- leave-one-out: {cfg.parts} candidate parts per library of {len(cfg.objects) - 1} objects "
              f"(thesis: 100), best k = {cfg.k}, c = {cfg.c:g}",
              f"- comparison bandwidths (learned densities in Eq. 5.5): σ_t = {st * 1e3:g} mm, σ_r = {sr:g} rad",
