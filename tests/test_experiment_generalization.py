@@ -17,6 +17,7 @@ import pytest
 import graspdens as gd
 from graspdens.experiments import GeneralizationConfig, run_generalization
 from graspdens.experiments import generalization as gen_mod
+from graspdens.experiments.generalization import EXECUTION_SCALE
 from graspdens.learning import RunConfigError, load_trials, object_initial_density
 
 OBJECTS = ("mug", "goblet", "wine_glass")
@@ -74,11 +75,11 @@ def test_initial_densities_are_the_documented_ones(tiny_run):
         g = gd.load_density(out / name / "generalization_initial.npz")
         assert isinstance(g, gd.SE3Density) and len(g) == 2000
         np.testing.assert_allclose(np.linalg.norm(g.orientations, axis=1), 1.0, atol=1e-9)
-        # Execution kernels: the learned kernels of the selected part's source object.
+        # Execution kernels: the learned kernels of the selected part's source object, scaled.
         source = json.loads((out / "results.json").read_text())["objects"][name]["part"]["source"]
         learned = gd.load_density(out / source / "learn" / "density.npz")
-        assert (g.position_bandwidth, g.orientation_bandwidth) == (learned.position_bandwidth,
-                                                                   learned.orientation_bandwidth)
+        assert (g.position_bandwidth, g.orientation_bandwidth) == pytest.approx(
+            (EXECUTION_SCALE * learned.position_bandwidth, EXECUTION_SCALE * learned.orientation_bandwidth), rel=1e-12)
         # The transferred grasps are on the novel object: palms within a hand's reach of its surface.
         model = tiny_run.runs[name].visual.positions
         d = np.min(np.linalg.norm(g.positions[:200, None, :] - model[None, ::4, :], axis=2), axis=1)
@@ -137,6 +138,21 @@ def test_another_configuration_is_refused(tiny_run):
     # Initial densities of the thesis' transfer and of the refined one are never mixed.
     with pytest.raises(RunConfigError, match="transfer"):
         run_generalization(tiny_run.out, progress=False, **{**TINY, "transfer": "thesis"})
+    with pytest.raises(RunConfigError, match="execution_scale"):
+        run_generalization(tiny_run.out, progress=False, **{**TINY, "execution_scale": 0.5})
+
+
+def test_a_directory_from_before_the_execution_scale_reads_as_the_learned_kernels(tiny_run, tmp_path):
+    # Its config.json has no execution_scale: it was made with the source's kernels as learned
+    # (scale 1), so today's default is refused by name and --execution-scale 1 is accepted.
+    out = tmp_path / "old"
+    shutil.copytree(tiny_run.out, out)
+    cfg = json.loads((out / "config.json").read_text())
+    del cfg["execution_scale"]
+    (out / "config.json").write_text(json.dumps(cfg))
+    with pytest.raises(RunConfigError, match="execution_scale"):
+        run_generalization(out, progress=False, figures=False, **TINY)
+    gen_mod._bind(out, GeneralizationConfig(**{**TINY, "execution_scale": 1.0}))
 
 
 def test_refined_transfer_puts_the_palms_at_the_standoff(tiny_run):
@@ -174,6 +190,10 @@ def test_refined_transfer_puts_the_palms_at_the_standoff(tiny_run):
     (dict(c=0.5), "c must"),
     (dict(comparison_bandwidths=(float("nan"), 0.3)), "comparison_bandwidths"),
     (dict(execution_bandwidths=(0.001, 4.0)), "execution_bandwidths"),
+    (dict(execution_scale=0.0), "execution_scale"),
+    (dict(execution_scale=1.5), "execution_scale"),
+    (dict(execution_scale=float("nan")), "execution_scale"),
+    (dict(execution_scale=True), "execution_scale"),
     (dict(seed=-1), "seed"),
     (dict(snap="yes"), "snap"),
     (dict(transfer="icp"), "transfer must be one of thesis, refined"),

@@ -10,7 +10,7 @@ import json
 import sys
 
 from .generalization import (DEFAULT_EVALUATION, DEFAULT_OBJECTS, DEFAULT_PARTS, DEFAULT_ROUNDS, DEFAULT_TRIALS,
-                             SELECTIONS, TRANSFERS)
+                             EXECUTION_SCALE, SELECTIONS, TRANSFERS)
 
 __all__ = ["add_parser"]
 
@@ -51,6 +51,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     g.add_argument("--selection-trials", type=int, default=100,
                    help="library trials per part and library object for --selection trials/trials_fit (default 100)")
     g.add_argument("--k", type=int, default=1, help="parts mixed in Eq. 5.7 (default 1)")
+    g.add_argument("--execution-scale", type=float, default=EXECUTION_SCALE,
+                   help=f"kernels of the generalisation-based density = the selected part's source kernels x this, "
+                        f"in (0, 1] (default {EXECUTION_SCALE}; 1 = as learned; a run made before the option used 1)")
     g.add_argument("--seed", type=int, default=0)
     g.add_argument("--workers", type=int, default=None, help="trial processes (default: one per core)")
     g.add_argument("--no-progress", action="store_true", help="no progress output")
@@ -68,6 +71,7 @@ def run_generalization_command(args) -> int:
                                  parts=args.parts, objects=tuple(args.objects), seed=args.seed, snap=args.snap,
                                  transfer=args.transfer, selection=args.selection,
                                  selection_trials=args.selection_trials, k=args.k,
+                                 execution_scale=args.execution_scale,
                                  workers=args.workers, progress=not args.no_progress)
     except (ValueError, TypeError, FileNotFoundError, NotADirectoryError, RunConfigError, RuntimeError) as exc:
         print(f"graspdens experiment generalization: error: {exc}", file=sys.stderr)

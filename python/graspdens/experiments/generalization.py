@@ -66,7 +66,7 @@ from ..learning.selection import (SELECTION_VERSION, SELECTIONS, executed_transf
 from .snap import snapped_density
 
 __all__ = ["DEFAULT_OBJECTS", "DEFAULT_PARTS", "DEFAULT_TRIALS", "DEFAULT_ROUNDS", "DEFAULT_EVALUATION",
-           "COMPARISON_BANDWIDTHS", "SELECTIONS", "TRANSFERS", "GeneralizationConfig", "GeneralizationResult", "ObjectRun",
+           "COMPARISON_BANDWIDTHS", "EXECUTION_SCALE", "SELECTIONS", "TRANSFERS", "GeneralizationConfig", "GeneralizationResult", "ObjectRun",
            "run_generalization"]
 
 DEFAULT_OBJECTS = ("goblet", "mug", "teapot", "wine_glass")
@@ -82,6 +82,12 @@ DEFAULT_EVALUATION = 1000
 #: kernels are ≈ 1 mm / 0.01 rad, at which almost every transferred density scores f ≈ 0
 #: (docs/generalization.md); 1 cm / 0.3 rad are the project's default grasp kernels.
 COMPARISON_BANDWIDTHS = (0.01, 0.3)
+#: Factor on the selected part's source kernels in the generalisation-based density (when no
+#: ``execution_bandwidths`` are given). Its particles are settled grasps, each 1–4 mm from the
+#: novel surface; the source's learned kernels (0.75–1.5 mm, 0.0075–0.01 rad) blur them into the
+#: surface or off the millimetre-thin success set, so narrower kernels succeed more often
+#: (docs/generalization.md, "Execution kernels"). 1 = the source's kernels as learned.
+EXECUTION_SCALE = 0.25
 _FORMAT = "graspdens.experiment.generalization/1"
 #: Stage v's transfer methods: Eq. 5.4 as the thesis writes it, or refined and settled (default).
 TRANSFERS = ("thesis", "refined")
@@ -96,7 +102,8 @@ class GeneralizationConfig:
     ``parts``: candidate parts per leave-one-out library. ``c``: Eq. 5.4's exponent. ``k``: parts
     in Eq. 5.7. ``comparison_bandwidths``: (σ_t m, σ_r rad) of the learned densities in Eq. 5.5.
     ``execution_bandwidths``: kernels of the generalisation-based density, None for the learned
-    kernels of the selected part's source object. ``density_particles``: particles of that
+    kernels of the selected part's source object times ``execution_scale`` (in (0, 1]; default
+    :data:`EXECUTION_SCALE`). ``density_particles``: particles of that
     density. ``score_options``: keyword arguments of
     :func:`~graspdens.learning.generality.part_object_score` (sample sizes of the estimators).
     ``snap``: settle the transferred grasps on the novel object's surface
@@ -129,6 +136,7 @@ class GeneralizationConfig:
     k: int = 1
     comparison_bandwidths: tuple[float, float] = COMPARISON_BANDWIDTHS
     execution_bandwidths: tuple[float, float] | None = None
+    execution_scale: float = EXECUTION_SCALE
     density_particles: int = 2000
     score_options: Mapping[str, int | float] = field(default_factory=dict)
     snap: bool = False
@@ -157,6 +165,10 @@ class GeneralizationConfig:
         if isinstance(self.c, bool) or not isinstance(self.c, (int, float)) or not 1 <= self.c <= 1000:
             raise ValueError(f"c must be a number in [1, 1000], got {self.c!r}")
         object.__setattr__(self, "c", float(self.c))
+        sc = self.execution_scale
+        if isinstance(sc, bool) or not isinstance(sc, (int, float, np.floating)) or not 0 < sc <= 1:
+            raise ValueError(f"execution_scale must be a number in (0, 1], got {sc!r}")
+        object.__setattr__(self, "execution_scale", float(sc))
         for name in ("comparison_bandwidths", "execution_bandwidths"):
             bw = getattr(self, name)
             if bw is None and name == "execution_bandwidths":
@@ -451,7 +463,18 @@ def _selected(scores: list[dict], k: int, selection: str = "generality") -> list
 
 # --- the experiment ------------------------------------------------------------------------------
 #: Configuration fields added after the first experiments, with the value a directory without them ran.
-_ADDED_FIELDS = {"selection": "generality", "selection_trials": 100, "transfer_options": {}, "selection_version": None}
+_ADDED_FIELDS = {"selection": "generality", "selection_trials": 100, "transfer_options": {}, "selection_version": None,
+                 "execution_scale": 1.0}
+
+
+def execution_kernels(cfg: GeneralizationConfig, source_learned: SE3Density) -> tuple[float, float]:
+    """(σ_t m, σ_r rad) of a generalisation-based density whose part comes from an object with
+    learned density ``source_learned``: ``cfg.execution_bandwidths``, or that density's kernels
+    times ``cfg.execution_scale``."""
+    if cfg.execution_bandwidths:
+        return cfg.execution_bandwidths
+    return (cfg.execution_scale * source_learned.position_bandwidth,
+            cfg.execution_scale * source_learned.orientation_bandwidth)
 
 
 def _bind(root: Path, cfg: GeneralizationConfig) -> None:
@@ -536,9 +559,7 @@ def run_generalization(out: str | os.PathLike[str], config: GeneralizationConfig
         # (ii–iv) candidates from the other objects, ranked by generality over them.
         _say(progress, f"{novel}: scoring {cfg.parts} parts of {', '.join(o.name for o in library)}")
         run.candidates, run.scores = _rank(cfg, root, novel, library, progress)
-        exec_kernels = {o.name: cfg.execution_bandwidths or (runs[o.name].learned.position_bandwidth,
-                                                             runs[o.name].learned.orientation_bandwidth)
-                        for o in library}
+        exec_kernels = {o.name: execution_kernels(cfg, runs[o.name].learned) for o in library}
         run.selection = _select(cfg, root, novel, library, run.candidates, run.scores, visual[novel], exec_kernels,
                                 workers, progress)
         best = _selected(run.scores, cfg.k, cfg.selection)

@@ -67,7 +67,8 @@ def report_text(result) -> str:
              f"- comparison bandwidths (learned densities in Eq. 5.5): σ_t = {st * 1e3:g} mm, σ_r = {sr:g} rad",
              "- execution bandwidths (generalisation-based initial density): "
              + (f"σ_t = {cfg.execution_bandwidths[0] * 1e3:g} mm, σ_r = {cfg.execution_bandwidths[1]:g} rad"
-                if cfg.execution_bandwidths else "the learned kernels of the selected part's source object"),
+                if cfg.execution_bandwidths else "the learned kernels of the selected part's source object"
+                + ("" if cfg.execution_scale == 1 else f" × {cfg.execution_scale:g}")),
              f"- estimator options: {dict(cfg.score_options) or 'defaults'}",
              "- stage v transfer (`--transfer`): "
              + ("refined (beyond the thesis: upright ICP refinement of the part's alignment, fine-kernel "

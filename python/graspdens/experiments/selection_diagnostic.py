@@ -34,7 +34,7 @@ from ..density import load_density
 from ..learning.parts import LearnedObject, candidate_parts
 from ..learning.selection import (executed_transfer, library_alignments, library_trials, refined_alignment_of,
                                   refined_generality, visual_fit)
-from .generalization import _derived, _key, _visual_model
+from .generalization import GeneralizationConfig, _derived, _key, _visual_model, execution_kernels
 
 __all__ = ["CRITERIA", "correlations", "diagnose", "main"]
 
@@ -62,6 +62,9 @@ def diagnose(run_dir: str | Path, out: str | Path, *, trials: int = 150, library
     """Write the diagnostic lines of the experiment in ``run_dir`` to ``out`` (module docstring)."""
     root = Path(run_dir)
     cfg = json.loads((root / "config.json").read_text())
+    # The stage-v kernels of this run (a directory made before execution_scale used the learned ones).
+    run_cfg = GeneralizationConfig(objects=tuple(cfg["objects"]), execution_scale=cfg.get("execution_scale", 1.0),
+                                   execution_bandwidths=cfg.get("execution_bandwidths"))
     names = list(cfg["objects"])
     seed, c = int(cfg["seed"]), float(cfg["c"])
     st, sr = cfg["comparison_bandwidths"]
@@ -89,7 +92,7 @@ def diagnose(run_dir: str | Path, out: str | Path, *, trials: int = 150, library
                 raise ValueError(f"{root}: no part record {i} of {novel} matching the recomputed candidate")
             t0 = time.perf_counter()
             src = learned[part.source]
-            exec_bw = (src.position_bandwidth, src.orientation_bandwidth)
+            exec_bw = execution_kernels(run_cfg, src)
             s5, s6 = _derived(seed, _key(novel), 5), _derived(seed, _key(novel), 6)
             al = refined_alignment_of(part, visual[novel], c=c, seed=s5)
             h = executed_transfer([al], visual[novel], bandwidths=exec_bw, c=c, seed=s5, settle_seed=s6)
