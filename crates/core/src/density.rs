@@ -15,7 +15,7 @@ use crate::cell_grid::CellGrid;
 use crate::kernel::{Kernel, KernelKind};
 use crate::manifold::{Direction, Orientation, Quaternion};
 use crate::parallel;
-use crate::rng::Rng;
+use crate::rng::{Normals, Rng};
 use crate::rotation::{Pose, Vec3};
 use crate::truncated_sum::{self, SlotColumns};
 use rayon::prelude::*;
@@ -553,11 +553,11 @@ impl<O: Orientation> Density<O> {
         let k = &self.kernel;
         let p = match k.kind {
             KernelKind::Gaussian => {
-                let s = k.sigma_t;
+                let (s, normals) = (k.sigma_t, Normals::table());
                 [
-                    c[0] + s * rng.normal(),
-                    c[1] + s * rng.normal(),
-                    c[2] + s * rng.normal(),
+                    c[0] + s * normals.draw(rng),
+                    c[1] + s * normals.draw(rng),
+                    c[2] + s * normals.draw(rng),
                 ]
             }
             KernelKind::Nuklei => {
@@ -568,10 +568,10 @@ impl<O: Orientation> Density<O> {
         let mu = &self.orientations[i];
         let o = match k.kind {
             // The antipodal pair of Eq. 2.10/2.17: a vMF around ±μ, sign at random.
-            KernelKind::Gaussian => O::sample_vmf_with(mu, k.wood(), rng),
+            KernelKind::Gaussian => O::sample_vmf_with(mu, k.vmf_sampler(), rng),
             // e^{−κ(1−|μ·θ|)}: the vMF restricted to the hemisphere of μ (rejection), mirrored.
             KernelKind::Nuklei => loop {
-                let o = O::sample_vmf_with(mu, k.wood(), rng);
+                let o = O::sample_vmf_with(mu, k.vmf_sampler(), rng);
                 if O::dot(&o, mu) >= 0.0 {
                     break o;
                 }
@@ -585,22 +585,8 @@ impl<O: Orientation> Density<O> {
     /// stream `(seed, k)`, so the result depends only on the seed. `n` is bounded by
     /// [`crate::limits::check_rows`] (8 bytes per number).
     pub fn sample(&self, n: usize, seed: u64) -> crate::Result<Vec<f64>> {
-        let d = row_len::<O>();
-        crate::limits::check_rows(n, 8 * d, "n")?;
-        let mut out = vec![0.0; n * d];
-        parallel::install(|| {
-            out.par_chunks_mut(SAMPLE_CHUNK * d)
-                .enumerate()
-                .for_each(|(chunk, rows)| {
-                    let mut rng = Rng::stream(seed, chunk as u64);
-                    for row in rows.chunks_exact_mut(d) {
-                        let (p, o) = self.draw(&mut rng);
-                        row[..3].copy_from_slice(&p);
-                        O::write(&o, &mut row[3..]);
-                    }
-                })
-        });
-        Ok(out)
+        crate::limits::check_rows(n, 8 * row_len::<O>(), "n")?;
+        Ok(sampled_rows::<O>(n, seed, |rng| self.draw(rng)))
     }
 
     /// [`Self::sample`] with each draw's particle index (the same rows for the same seed), so
@@ -766,6 +752,44 @@ fn morton_order<T>(queries: &[(Vec3, T)]) -> Vec<u32> {
         std::mem::swap(&mut keyed, &mut buffer);
     }
     keyed.into_iter().map(|x| x as u32).collect()
+}
+
+/// `n` rows `[position, orientation]` from `draw`, in parallel: chunk `k` of [`SAMPLE_CHUNK`]
+/// rows draws from random stream `(seed, k)`, so the rows depend only on the seed. The buffer is
+/// not zero-filled first: that pass over memory was 6 % of a draw's time (`perf`), and every
+/// element is written here.
+fn sampled_rows<O: Orientation>(
+    n: usize,
+    seed: u64,
+    draw: impl Fn(&mut Rng) -> (Vec3, O::Value) + Sync,
+) -> Vec<f64> {
+    let d = row_len::<O>();
+    let mut out: Vec<f64> = Vec::with_capacity(n * d);
+    parallel::install(|| {
+        out.spare_capacity_mut()[..n * d]
+            .par_chunks_mut(SAMPLE_CHUNK * d)
+            .enumerate()
+            .for_each(|(chunk, rows)| {
+                let mut rng = Rng::stream(seed, chunk as u64);
+                for row in rows.chunks_exact_mut(d) {
+                    let (p, o) = draw(&mut rng);
+                    let mut buf = [0.0; 8];
+                    buf[..3].copy_from_slice(&p);
+                    O::write(&o, &mut buf[3..]);
+                    // A trip count from the associated constant, which the compiler sees (7
+                    // stores; `d`, captured by the closure, left a memcpy call per row).
+                    let row = &mut row[..3 + O::DIM];
+                    for k in 0..3 + O::DIM {
+                        row[k].write(buf[k]);
+                    }
+                }
+            })
+    });
+    // SAFETY: the chunks partition the first n·d spare elements into whole rows (every chunk's
+    // length is a multiple of d, so `chunks_exact_mut` leaves no remainder) and the loop wrote
+    // all d elements of every row.
+    unsafe { out.set_len(n * d) };
+    out
 }
 
 /// `x ~ (1 − |x|/h)₊` on R³: radius with density ∝ (1 − r/h) r², by rejection from the uniform ball.

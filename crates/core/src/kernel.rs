@@ -44,7 +44,7 @@
 mod exp;
 
 pub use exp::{exp_kept, EXP_MIN, EXP_REL_ERROR};
-use crate::manifold::{Orientation, Wood};
+use crate::manifold::{Orientation, VmfSampler};
 use crate::special::nuklei_fast_exp_neg;
 use std::f64::consts::PI;
 use std::marker::PhantomData;
@@ -96,7 +96,7 @@ pub struct Kernel<O: Orientation> {
     min_exponent: f64,
     ln_normalizer: f64,
     /// Constants of the orientation sampler for κ.
-    wood: Wood,
+    vmf: VmfSampler,
     _o: PhantomData<O>,
 }
 
@@ -132,15 +132,15 @@ impl<O: Orientation> Kernel<O> {
             inv_two_sigma: 0.5 / sigma_t,
             min_exponent: -0.5 * cutoff * cutoff,
             ln_normalizer,
-            wood: Wood::new(O::DIM, kappa),
+            vmf: VmfSampler::new(O::DIM, kappa),
             _o: PhantomData,
         })
     }
 
-    /// Wood's sampler constants for this kernel's κ.
+    /// The orientation sampler (method and constants) for this kernel's κ.
     #[inline]
-    pub fn wood(&self) -> &Wood {
-        &self.wood
+    pub fn vmf_sampler(&self) -> &VmfSampler {
+        &self.vmf
     }
 
     /// Log of the factor turning unnormalised values into normalised ones.

@@ -51,6 +51,59 @@ fn ziggurat() -> &'static Ziggurat {
     })
 }
 
+/// The ziggurat's table, fetched once for a run of normal variates (the `OnceLock` behind
+/// [`Rng::normal`] costs a load and a branch per variate otherwise).
+#[derive(Clone, Copy)]
+pub struct Normals(&'static Ziggurat);
+
+impl Normals {
+    /// The (lazily built) table.
+    #[inline]
+    pub fn table() -> Normals {
+        Normals(ziggurat())
+    }
+
+    /// Standard normal variate by Marsaglia & Tsang's (2000) ziggurat with 128 layers: one
+    /// 64-bit draw gives the layer (7 bits), the sign (1 bit) and the abscissa (53 bits); 98.8 %
+    /// of draws stop there, with one multiplication and one comparison — no logarithm, square
+    /// root or division (the polar method it replaced spent one of each per pair of variates).
+    #[inline(always)]
+    pub fn draw(self, rng: &mut Rng) -> f64 {
+        let bits = rng.next_u64();
+        let layer = (bits & 127) as usize;
+        let x = (bits >> 11) as f64 * (1.0 / (1u64 << 53) as f64) * self.0.x[layer];
+        let sign = if bits & 128 == 0 { 1.0 } else { -1.0 };
+        if x < self.0.x[layer + 1] {
+            return sign * x; // inside the rectangle wholly under the curve
+        }
+        self.edge(rng, layer, x, sign)
+    }
+
+    /// The 1.2 % of proposals outside their layer's inner rectangle: the base layer's tail or a
+    /// wedge (kept out of line, so that the common path above inlines into its callers).
+    #[cold]
+    #[inline(never)]
+    fn edge(self, rng: &mut Rng, layer: usize, x: f64, sign: f64) -> f64 {
+        let z = self.0;
+        if layer == 0 {
+            // The tail beyond R (Marsaglia 1964): R + a with a ~ Exp(R) accepted w.p. e^{−a²/2}.
+            loop {
+                let a = -rng.uniform_open0().ln() / ZIGGURAT_R;
+                let b = -rng.uniform_open0().ln();
+                if 2.0 * b > a * a {
+                    return sign * (ZIGGURAT_R + a);
+                }
+            }
+        }
+        // The wedge between the curve and the rectangle's inner part.
+        let y = z.f[layer] + rng.uniform() * (z.f[layer + 1] - z.f[layer]);
+        if y < (-0.5 * x * x).exp() {
+            return sign * x;
+        }
+        self.draw(rng) // rejected: a fresh proposal
+    }
+}
+
 /// xoshiro256++ (Blackman & Vigna 2019): fast, 256-bit state, passes BigCrush.
 #[derive(Debug, Clone)]
 pub struct Rng {
@@ -109,38 +162,11 @@ impl Rng {
         ((self.next_u64() as u128 * n as u128) >> 64) as usize
     }
 
-    /// Standard normal variate by Marsaglia & Tsang's (2000) ziggurat with 128 layers: one
-    /// 64-bit draw gives the layer (7 bits), the sign (1 bit) and the abscissa (53 bits); 98.8 %
-    /// of draws stop there, with one multiplication and one comparison — no logarithm, square
-    /// root or division (the polar method it replaced spent one of each per pair of variates).
+    /// Standard normal variate (see [`Normals::draw`]); callers drawing many fetch the table
+    /// once with [`Normals::table`].
     #[inline]
     pub fn normal(&mut self) -> f64 {
-        let z = ziggurat();
-        loop {
-            let bits = self.next_u64();
-            let layer = (bits & 127) as usize;
-            let u = (bits >> 11) as f64 * (1.0 / (1u64 << 53) as f64);
-            let x = u * z.x[layer];
-            let sign = if bits & 128 == 0 { 1.0 } else { -1.0 };
-            if x < z.x[layer + 1] {
-                return sign * x; // inside the rectangle wholly under the curve
-            }
-            if layer == 0 {
-                // The tail beyond R (Marsaglia 1964): R + a with a ~ Exp(R) accepted w.p. e^{−a²/2}.
-                loop {
-                    let a = -self.uniform_open0().ln() / ZIGGURAT_R;
-                    let b = -self.uniform_open0().ln();
-                    if 2.0 * b > a * a {
-                        return sign * (ZIGGURAT_R + a);
-                    }
-                }
-            }
-            // The wedge between the curve and the rectangle's inner part.
-            let y = z.f[layer] + self.uniform() * (z.f[layer + 1] - z.f[layer]);
-            if y < (-0.5 * x * x).exp() {
-                return sign * x;
-            }
-        }
+        Normals::table().draw(self)
     }
 
     /// A random sign, ±1.
