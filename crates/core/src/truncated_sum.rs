@@ -99,9 +99,10 @@ impl KeptTerms {
         self.len = 0;
     }
 
-    /// The sum of every queued term.
+    /// The sum of every queued term. By reference: taking the 784-byte queue by value moved it
+    /// with a `memcpy` call per query (4 % of an SE(3) query in `perf`).
     #[inline(always)]
-    pub(crate) fn finish(mut self) -> f64 {
+    pub(crate) fn finish(&mut self) -> f64 {
         if self.len > 0 {
             self.flush();
         }
