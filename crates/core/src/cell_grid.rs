@@ -219,12 +219,15 @@ impl CellGrid {
         if t1 < 0.0 || t0 >= n as f64 {
             return None;
         }
+        // Through `i64` (one `cvttsd2si`; both values are ≥ 0 here, and a saturated i64::MAX
+        // is clamped like a saturated usize): a direct `f64 as usize` is a two-conversion
+        // sequence with a branch on x86-64, twice per column of every query.
         let i0 = if t0 > 0.0 {
-            (t0 as usize).min(n - 1)
+            (t0 as i64 as usize).min(n - 1)
         } else {
             0
         };
-        Some((i0, (t1 as usize).min(n - 1)))
+        Some((i0, (t1 as i64 as usize).min(n - 1)))
     }
 
     /// Distance along `axis` from coordinate `x` to cell `i`'s slab (0 inside it). The last cell
