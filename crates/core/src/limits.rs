@@ -16,8 +16,8 @@
 //!   distances of real scenes finite as well.
 //! * orientation `σ_r ∈ [1e-4, π]` radians — `κ = 1/(1 − cos(σ_r/2))` (S³) or `1/(1 − cos σ_r)`
 //!   (S²) loses relative precision `≈ ε/(1 − cos)`, i.e. `8ε/σ_r²`: 9e-8 at 1e-4 rad, while
-//!   below ~2e-8 rad the cosine rounds to 1 and κ is infinite (Wood's sampler then never
-//!   accepts). At `κ ≤ 8e8` the exponent `κ(1 − |μ·θ|)` at a kernel's own centre (where the dot
+//!   below ~2e-8 rad the cosine rounds to 1 and κ is infinite (the kernel is then NaN at its
+//!   centre). At `κ ≤ 8e8` the exponent `κ(1 − |μ·θ|)` at a kernel's own centre (where the dot
 //!   product of unit vectors rounds within a few ε of 1) stays below 4e-7.
 //! * appearance `σ_c ∈ [1e-9, 1e9]` RGB units — as for positions.
 

@@ -66,7 +66,8 @@ fn smallest_bandwidths_still_peak_at_one_and_sample_near_the_particle() {
         assert!((v - 1.0).abs() < 1e-6, "{m:?}: {v}");
     }
     assert!(d.evaluate(&row, EvalMethod::Linear, true).unwrap()[0].is_finite());
-    // Wood's sampler terminates at κ = 8e8; draws lie within a few σ of the particle.
+    // The vMF sampler (chi-square proposal at this κ) terminates at κ = 8e8; draws lie within
+    // a few σ of the particle.
     let s = d.sample(2000, 3).unwrap();
     let q = &row[3..];
     for r in s.chunks_exact(7) {
