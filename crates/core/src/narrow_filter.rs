@@ -219,16 +219,20 @@ pub(crate) fn gaussian_prefiltered<O: Orientation>(
 const CANDIDATE_BATCH: usize = 64;
 
 /// `LEFT_PACK[m]`: the lanes set in the 8-bit mask `m`, in increasing order, then zeros — the
-/// shuffle that moves a vector's selected lanes to its front.
+/// slot offsets of a vector's selected lanes, moved to its front. 32-bit entries (8 KiB, in L1):
+/// one load plus the group's first slot, broadcast from a general register, gives the packed
+/// slot numbers, where byte entries needed a widening, a permutation and a vector of slot
+/// numbers carried from group to group — which the compiler kept on the stack (16 vector
+/// registers do not hold the loop's constants and temporaries), a store and a reload per group.
 #[cfg(target_arch = "x86_64")]
-const LEFT_PACK: [[u8; LANES]; 256] = {
-    let mut table = [[0u8; LANES]; 256];
+static LEFT_PACK: [[u32; LANES]; 256] = {
+    let mut table = [[0u32; LANES]; 256];
     let mut m = 0;
     while m < 256 {
         let (mut lane, mut n) = (0, 0);
         while lane < LANES {
             if m & (1 << lane) != 0 {
-                table[m][n] = lane as u8;
+                table[m][n] = lane as u32;
                 n += 1;
             }
             lane += 1;
@@ -242,7 +246,7 @@ const LEFT_PACK: [[u8; LANES]; 256] = {
 /// its multiply-adds fused (the margin covers both roundings), one vector of [`LANES`] slots at
 /// a time. The lanes kept by the pre-test become a bit mask (`vcmpps` + `vmovmskps`), and
 /// their slot numbers are packed to the front of a vector
-/// (`vpermd` with [`LEFT_PACK`]) and appended to a candidate list — no branch per vector,
+/// ([`LEFT_PACK`] plus the group's first slot) and appended to a candidate list — no branch per vector,
 /// where the portable loop's scalar compaction (64 steps per block with a candidate) was a
 /// third of a query's time and walking the mask bit by bit mispredicts on R³×S² (a candidate
 /// in a third of the vectors). The candidates may differ from the portable loop's (other
@@ -277,17 +281,17 @@ pub(crate) unsafe fn gaussian_prefiltered_avx2<O: Orientation>(
             push_exact(&narrow.rows[slot as usize], k, p, ob, kept);
         }
     };
-    for (start, end) in grid.ranges_near(p, radius) {
+    // One range of look-ahead: the next range's chord (a square root), cell coordinates and
+    // cell-start loads are issued before this range's scan, so they run during it instead of
+    // after its mispredicted loop exit.
+    let mut ranges = grid.ranges_near(p, radius);
+    let mut next = ranges.next();
+    while let Some((start, end)) = next {
+        next = ranges.next();
         let (first, last) = (start / LANES, end.div_ceil(LANES));
         // Columns are padded to whole groups (`CellGrid::build`), so this holds; it makes every
         // load below in bounds.
         assert!(last <= groups.len());
-        // Slot numbers of the current group's lanes. They are below u32::MAX (`CellGrid`), so
-        // 32-bit lanes hold them (the adds wrap like u32 arithmetic).
-        let mut slot_numbers = _mm256_add_epi32(
-            _mm256_set1_epi32((first * LANES) as u32 as i32),
-            _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7),
-        );
         for group in first..last {
             // SAFETY: group < last <= groups.len(); each quantity is 32-byte aligned.
             let base = unsafe { groups.as_ptr().add(group) }.cast::<f32>();
@@ -309,8 +313,11 @@ pub(crate) unsafe fn gaussian_prefiltered_avx2<O: Orientation>(
             let e = _mm256_fnmadd_ps(d2, inv, _mm256_andnot_ps(sign_bit, dot));
             // Ordered comparison: the NaN positions of padding slots never pass.
             let mask = _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_GE_OQ>(e, threshold)) as usize;
-            let shuffle = _mm256_cvtepu8_epi32(_mm_loadl_epi64(LEFT_PACK[mask].as_ptr().cast()));
-            let packed = _mm256_permutevar8x32_epi32(slot_numbers, shuffle);
+            // Slot numbers are below u32::MAX (`CellGrid`), so 32-bit lanes hold them.
+            // SAFETY: an unaligned load of the 8 entries of one table row.
+            let offsets = unsafe { _mm256_loadu_si256(LEFT_PACK[mask].as_ptr().cast()) };
+            let packed =
+                _mm256_add_epi32(offsets, _mm256_set1_epi32((group * LANES) as u32 as i32));
             // SAFETY: n <= CANDIDATE_BATCH, and the array has LANES more entries.
             unsafe { _mm256_storeu_si256(candidates.as_mut_ptr().add(n).cast(), packed) };
             n += mask.count_ones() as usize;
@@ -318,7 +325,6 @@ pub(crate) unsafe fn gaussian_prefiltered_avx2<O: Orientation>(
                 drain(&candidates[..n], &mut kept);
                 n = 0;
             }
-            slot_numbers = _mm256_add_epi32(slot_numbers, _mm256_set1_epi32(LANES as i32));
         }
     }
     drain(&candidates[..n], &mut kept);
