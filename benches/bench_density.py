@@ -8,11 +8,13 @@ the same setting with axial directions.
 
     python benches/bench_density.py [--sizes 1000 10000 100000] [--json out/bench/density.json]
     python benches/bench_density.py --sizes 10000 --before HEAD~3 --rounds 3
+    python benches/bench_density.py --sizes 10000 --before c8f413e --rounds 9 --statistic median
 
 ``--before REV`` builds REV's extension once (``git archive`` into
 ``/tmp/graspdens-before/<sha>``, ``cargo build --release``; cached) and runs this same
 measurement with it and with the installed package in alternating subprocesses, ``--rounds``
-times each, keeping each number's best: the machine's load then weighs on both alike. The table
+times each, keeping each number's best (or, with ``--statistic median``, its median, the range
+printed below the table): the machine's load then weighs on both alike. The table
 prints both rows and the before/after ratio.
 
 Two clocks: wall time (best of 3) and, for the one-thread rows, the process CPU time
@@ -25,6 +27,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import statistics
 import subprocess
 import sys
 import time
@@ -184,20 +187,31 @@ def run_child(sizes: list[int], threads: int, pythonpath: Path | None) -> list[d
     return json.loads(out)
 
 
-def compare(sizes: list[int], threads: int, rev: str, rounds: int) -> list[dict]:
+def compare(sizes: list[int], threads: int, rev: str, rounds: int, statistic: str = "best") -> list[dict]:
+    """Both builds' rows, ``rounds`` alternating child runs each, every compared timing reduced by
+    ``statistic``: ``"best"`` (the minimum) or ``"median"`` (with ``[min–max]`` kept under
+    ``<key>_range``, for noisy machines where a best-of hides how the runs spread)."""
     before_dir = build_before(rev) / "python"
-    best: dict[str, list[dict]] = {}
+    runs: dict[str, list[list[dict]]] = {"before": [], "after": []}
     for k in range(rounds):
         for label, path in (("before", before_dir), ("after", None)):
-            rows = run_child(sizes, threads, path)
+            runs[label].append(run_child(sizes, threads, path))
             print(f"round {k + 1}/{rounds} {label} done", file=sys.stderr)
-            if label not in best:
-                best[label] = rows
-                continue
-            for old, new in zip(best[label], rows):
-                for key in COMPARED:
-                    if key in new:
-                        old[key] = min(old.get(key, float("inf")), new[key])
+    best: dict[str, list[dict]] = {}
+    for label, rounds_rows in runs.items():
+        best[label] = [dict(r) for r in rounds_rows[0]]
+        for i, row in enumerate(best[label]):
+            for key in COMPARED:
+                values = [rows[i][key] for rows in rounds_rows if key in rows[i]]
+                if not values:
+                    continue
+                row[key] = statistics.median(values) if statistic == "median" else min(values)
+                row[f"{key}_range"] = [min(values), max(values)]
+            # The speed-ups from the reduced timings (not from the first run's).
+            for speedup, one, two in (("speedup_eval_2t_vs_1t", "eval_kdtree_1t_us", "eval_kdtree_2t_us"),
+                                      ("speedup_sample_2t_vs_1t", "sample_1t_us", "sample_2t_us")):
+                if one in row and two in row:
+                    row[speedup] = row[one] / row[two]
     table = []
     for i, n in enumerate(sizes):
         b, a = best["before"][i], best["after"][i]
@@ -218,6 +232,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--before", default=None, metavar="REV",
                     help="also measure git revision REV (built once in /tmp) in alternating runs")
     ap.add_argument("--rounds", type=int, default=3, help="alternating runs per build with --before")
+    ap.add_argument("--statistic", choices=["best", "median"], default="best",
+                    help="with --before: each timing's best (default) or median over the rounds")
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.child:  # one measurement, JSON on stdout (numpy baselines skipped: they do not change)
@@ -226,8 +242,14 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     print("SE(3) density, σ_t = 5 mm, σ_r = 0.3 rad, particles uniform in a 0.2 m cube; µs per query / draw")
     if args.before:
-        rows = compare(args.sizes, args.threads, args.before, args.rounds)
+        rows = compare(args.sizes, args.threads, args.before, args.rounds, args.statistic)
         print_table(rows, label_key="build")
+        print(f"\n{args.statistic} of {args.rounds} alternating runs per build; range [min–max]:")
+        for r in rows:
+            spans = [f"{k} {r[k]:.4g} [{r[k + '_range'][0]:.4g}–{r[k + '_range'][1]:.4g}]"
+                     for k in COMPARED if k + "_range" in r]
+            if spans:
+                print(f"  n = {r['n']}, {r['build']}: " + "; ".join(spans))
     else:
         rng = np.random.default_rng(0)
         rows = []
