@@ -410,7 +410,13 @@ mod tests {
 
     /// `n` draws `X` of the vMF around the pole (identity quaternion, `+z` direction) with
     /// `sampler`'s method forced to `chi_square`: `(W = pole·X, tangent part of X)`.
-    fn pole_draws(dim: usize, kappa: f64, chi_square: bool, n: usize, seed: u64) -> Vec<(f64, Vec<f64>)> {
+    fn pole_draws(
+        dim: usize,
+        kappa: f64,
+        chi_square: bool,
+        n: usize,
+        seed: u64,
+    ) -> Vec<(f64, Vec<f64>)> {
         let sampler = VmfSampler {
             chi_square,
             ..VmfSampler::new(dim, kappa)
