@@ -245,11 +245,11 @@ static LEFT_PACK: [[u32; LANES]; 256] = {
 /// [`gaussian_prefiltered`] written with AVX2 and FMA intrinsics: the same `f32` quantity `S`,
 /// its multiply-adds fused (the margin covers both roundings), one vector of [`LANES`] slots at
 /// a time. The lanes kept by the pre-test become a bit mask (`vcmpps` + `vmovmskps`), and
-/// their slot numbers are packed to the front of a vector
-/// ([`LEFT_PACK`] plus the group's first slot) and appended to a candidate list — no branch per vector,
-/// where the portable loop's scalar compaction (64 steps per block with a candidate) was a
-/// third of a query's time and walking the mask bit by bit mispredicts on R³×S² (a candidate
-/// in a third of the vectors). The candidates may differ from the portable loop's (other
+/// their slot numbers are packed to the front of a vector ([`LEFT_PACK`] plus the group's
+/// first slot) and appended to a candidate list — no branch per vector, where the portable
+/// loop's scalar compaction (64 steps per block with a candidate) was a third of a query's
+/// time and walking the mask bit by bit mispredicts on R³×S² (a candidate in a third of the
+/// vectors). The candidates may differ from the portable loop's (other
 /// roundings of `S`), but both keep every term the exact test keeps, whose exact terms follow
 /// in slot order: the sum is bit for bit the portable one.
 ///
