@@ -220,8 +220,8 @@ def test_command_line(tmp_path, capsys):
     args = ap.parse_args(["experiment", "generalization", "--out", str(tmp_path / "x"), "--parts", "7",
                           "--trials", "900", "--objects", "mug", "goblet"])
     assert (args.parts, args.trials, args.rounds, args.seed) == (7, 900, gen_mod.DEFAULT_ROUNDS, 0)
-    assert (args.selection, args.selection_trials, args.k) == ("fit", 100, 1)
-    assert GeneralizationConfig().selection == "fit"
+    assert (args.selection, args.selection_trials, args.k, args.execution_scale) == ("covered", 100, 1, EXECUTION_SCALE)
+    assert GeneralizationConfig().selection == "covered"
     assert args.func(args) == 2  # two objects: a precise error, no traceback
     assert "at least 3" in capsys.readouterr().err
 

@@ -164,7 +164,8 @@ def test_selection_value_reads_each_criterion():
            "selection": {"refined_generality": 0.1, "fit": {"coverage": 0.5},
                          "library_trials": {"b": {"trials": 100, "successes": 30},
                                             "c": {"trials": 100, "successes": 10}}}}
-    assert [selection_value(rec, s) for s in SELECTIONS] == pytest.approx([0.2, 0.1, 0.2, 0.5, 0.1])
+    assert [selection_value(rec, s) for s in SELECTIONS] == pytest.approx([0.2, 0.1, 0.2, 0.5, 0.1,
+                                                                           0.5 * np.sqrt(40)])
     with pytest.raises(ValueError, match="selection must be one of"):
         selection_value(rec, "best")
     with pytest.raises(ValueError, match="no selection scores"):
@@ -177,3 +178,9 @@ def test_selection_value_reads_each_criterion():
     # A part of fewer than FIT_MIN_POINTS visual particles: its coverage does not count.
     assert selection_value({**fit_only, "visual_particles": 29}, "fit") == 0.0
     assert selection_value({**rec, "visual_particles": 6}, "trials_fit") == 0.0
+    assert selection_value({**fit_only, "visual_particles": 29}, "covered") == 0.0
+    # Covered surface: a 32-point part covering 90 % ranks below a 400-point part covering 30 %.
+    small = {**fit_only, "visual_particles": 32, "selection": {"fit": {"coverage": 0.9}}}
+    large = {**fit_only, "visual_particles": 400, "selection": {"fit": {"coverage": 0.3}}}
+    assert selection_value(small, "fit") > selection_value(large, "fit")
+    assert selection_value(small, "covered") < selection_value(large, "covered")

@@ -43,9 +43,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="stage v: 'thesis' = Eq. 5.4 as written; 'refined' (default, beyond the thesis) = "
                         "upright ICP refinement of the alignment, fine-kernel weights, grasps settled along "
                         "their approach")
-    g.add_argument("--selection", choices=SELECTIONS, default="fit",
-                   help="stage iv's criterion: 'fit' (default, beyond the thesis: the part's visual coverage of "
-                        "the novel object at its refined poses); 'generality' (Eq. 5.6, the thesis'); "
+    g.add_argument("--selection", choices=SELECTIONS, default="covered",
+                   help="stage iv's criterion: 'covered' (default, beyond the thesis: the part's visual coverage "
+                        "of the novel object at its refined poses x sqrt(its visual points)); 'fit' (the coverage "
+                        "alone); 'generality' (Eq. 5.6, the thesis'); "
                         "'refined' (Eq. 5.6 on the executed transfer), 'trials' (the executed transfer's success "
                         "simulated on the library objects), 'trials_fit' (trials x fit)")
     g.add_argument("--selection-trials", type=int, default=100,

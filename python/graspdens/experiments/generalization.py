@@ -9,8 +9,9 @@ ii.  leave-one-out: for each *novel* object ``o``, the library ``L = O \\ {o}`` 
 iii. ``parts`` candidate parts cut from ``L`` (Section 5.3.1), each scored by its generality
      ``m(p, L)`` (Eq. 5.6, ``c = 5``);
 iv.  the part of highest generality (``k = 1``; ``selection="generality"``, the thesis') — by
-     default (``selection="fit"``, beyond the thesis) the part whose visual points cover the
-     novel object's visual model best at its refined poses; or another criterion of
+     default (``selection="covered"``, beyond the thesis) the part whose visual points cover the
+     most of the novel object's visual model at its refined poses (coverage × √points); or
+     another criterion of
      :mod:`graspdens.learning.selection` (library trials, refined generality);
 v.   ``o``'s generalisation-based initial density from it (Eq. 5.7 = Eq. 5.4 with one part), with
      the *execution* bandwidths (the source object's learned kernels); by default (``transfer =
@@ -115,9 +116,9 @@ class GeneralizationConfig:
     ``upright=True``; then every grasp settled along its approach to 1–4 mm from the surface,
     :func:`~graspdens.learning.settle.settled_density`). It does not change the ranking.
     ``selection``: stage iv's criterion (:data:`~graspdens.learning.selection.SELECTIONS`):
-    ``"fit"`` (the default, beyond the thesis: the part's visual coverage of the novel object at
-    its refined poses — the only criterion that predicted transfer success on every library,
-    docs/generalization.md), ``"generality"`` (Eq. 5.6, the thesis'), ``"refined"`` (Eq. 5.6 on the executed transfer),
+    ``"covered"`` (the default, beyond the thesis: the part's visual coverage of the novel object
+    at its refined poses × √(its visual particles), chosen on one run's diagnostic and confirmed
+    on two held-out runs, docs/generalization.md), ``"fit"`` (the coverage alone), ``"generality"`` (Eq. 5.6, the thesis'), ``"refined"`` (Eq. 5.6 on the executed transfer),
     ``"trials"`` (the executed transfer's success simulated on the library objects,
     ``selection_trials`` trials per part and library object — counted in ``results.json``),
     or ``"trials_fit"`` (library trials × coverage).
@@ -141,7 +142,7 @@ class GeneralizationConfig:
     score_options: Mapping[str, int | float] = field(default_factory=dict)
     snap: bool = False
     transfer: str = "refined"
-    selection: str = "fit"
+    selection: str = "covered"
     selection_trials: int = 100
     transfer_options: Mapping[str, Mapping[str, int | float]] = field(default_factory=dict)
 
@@ -360,7 +361,7 @@ def _rank(cfg: GeneralizationConfig, root: Path, novel: str, library: list[Learn
 
 #: Which cached components (files ``part-NNNN-<component>.json``) each selection criterion needs.
 _COMPONENTS = {"generality": (), "refined": ("refined",), "trials": ("trials",), "fit": ("fit",),
-               "trials_fit": ("trials", "fit")}
+               "trials_fit": ("trials", "fit"), "covered": ("fit",)}
 
 
 class _Simulate:

@@ -23,6 +23,8 @@ _SELECTION_TEXT = {
     "trials": "success of the executed transfer simulated on the library objects (beyond the thesis)",
     "fit": "visual coverage of the novel object by the part at its refined poses (beyond the thesis)",
     "trials_fit": "library trials' success × visual coverage of the novel object (beyond the thesis)",
+    "covered": "visual coverage of the novel object by the part at its refined poses × √(its visual "
+               "particles): the covered surface (beyond the thesis)",
 }
 
 

@@ -47,8 +47,9 @@ __all__ = ["FIT_MAX_ANGLE", "FIT_MIN_POINTS", "FIT_TOLERANCE", "SELECTION_VERSIO
 #: Selection criteria of the experiment's stage iv (``--selection``): ``generality`` = Eq. 5.6 as
 #: the thesis writes it (Eq. 5.4's raw h); ``refined`` = Eq. 5.6 on the executed transfer;
 #: ``trials`` = success of the executed transfer simulated on the library objects; ``fit`` = the
-#: part's visual coverage of the novel object; ``trials_fit`` = trials × coverage.
-SELECTIONS = ("generality", "refined", "trials", "fit", "trials_fit")
+#: part's visual coverage of the novel object; ``trials_fit`` = trials × coverage; ``covered`` =
+#: coverage × √(the part's visual particles), the covered surface rather than its fraction.
+SELECTIONS = ("generality", "refined", "trials", "fit", "trials_fit", "covered")
 #: Version of the criteria's definitions (recorded by the experiment; 2: parts with fewer than
 #: FIT_MIN_POINTS visual particles score 0 under ``fit`` and ``trials_fit``).
 SELECTION_VERSION = 2
@@ -299,7 +300,11 @@ def selection_value(record: Mapping, selection: str) -> float:
     better): ``generality`` (Eq. 5.6), ``refined`` (:func:`refined_generality`), ``trials`` (the
     pooled success rate of :func:`library_trials`), ``fit`` (:func:`visual_fit`'s coverage on the
     novel object; 0 for a part of fewer than :data:`FIT_MIN_POINTS` visual particles,
-    ``record["visual_particles"]``), ``trials_fit`` (their product)."""
+    ``record["visual_particles"]``), ``trials_fit`` (their product), ``covered`` (that coverage
+    × √(visual particles): a small part covers a smooth surface by chance — its coverage of n
+    points has a standard error up to 0.5/√n — so the fraction alone favours tiny parts; the
+    square root weighs how much surface is covered without letting the largest parts, which
+    cover little, win on size)."""
     if selection not in SELECTIONS:
         raise ValueError(f"selection must be one of {', '.join(SELECTIONS)}, got {selection!r}")
     if selection == "generality":
@@ -315,7 +320,10 @@ def selection_value(record: Mapping, selection: str) -> float:
             rate = sum(o["successes"] for o in sel["library_trials"].values()) / trials if trials else 0.0
             if selection == "trials":
                 return rate
-        coverage = float(sel["fit"]["coverage"]) if int(record["visual_particles"]) >= FIT_MIN_POINTS else 0.0
+        n_visual = int(record["visual_particles"])
+        coverage = float(sel["fit"]["coverage"]) if n_visual >= FIT_MIN_POINTS else 0.0
+        if selection == "covered":
+            return coverage * math.sqrt(n_visual)
         return coverage if selection == "fit" else rate * coverage
     except KeyError as exc:
         raise ValueError(f"part record {record.get('index')} has no {exc.args[0]!r} score (needed for "
