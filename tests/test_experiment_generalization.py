@@ -220,8 +220,8 @@ def test_command_line(tmp_path, capsys):
     args = ap.parse_args(["experiment", "generalization", "--out", str(tmp_path / "x"), "--parts", "7",
                           "--trials", "900", "--objects", "mug", "goblet"])
     assert (args.parts, args.trials, args.rounds, args.seed) == (7, 900, gen_mod.DEFAULT_ROUNDS, 0)
-    assert (args.selection, args.selection_trials, args.k, args.execution_scale) == ("covered", 100, 1, EXECUTION_SCALE)
-    assert GeneralizationConfig().selection == "covered"
+    assert (args.selection, args.selection_trials, args.k, args.execution_scale) == ("rehearsed", 100, 1, EXECUTION_SCALE)
+    assert GeneralizationConfig().selection == "rehearsed"
     assert args.func(args) == 2  # two objects: a precise error, no traceback
     assert "at least 3" in capsys.readouterr().err
 
@@ -263,6 +263,45 @@ def test_selection_stage_scores_every_candidate_counts_its_trials_and_caches(tin
 
     monkeypatch.setattr(gen_mod, "library_trials", forbidden)
     monkeypatch.setattr(gen_mod, "visual_fit", forbidden)
+    again = [dict(s) for s in runs[novel].scores]
+    gen_mod._select(cfg, out, novel, library, runs[novel].candidates, again, runs[novel].visual, kernels, 2, False)
+    assert [r["selection"] for r in again] == [r["selection"] for r in scores]
+
+
+def test_rehearsed_selection_simulates_each_candidate_on_the_visual_body_and_caches(tiny_run, tmp_path, monkeypatch):
+    # Stage iv with selection = rehearsed: every candidate's executed transfer onto the novel
+    # object's visual model is simulated selection_trials times on the body rebuilt from that
+    # model (no library trial, no trial on the novel object); the best rate is chosen; a rerun
+    # reads the cached scores back.
+    from graspdens.learning.parts import LearnedObject
+
+    out = tmp_path / "copy"
+    shutil.copytree(tiny_run.out, out)
+    fast = {"align": dict(n_proposals=150, n_refine=60, refine_rounds=1, n_correlation=50),
+            "refine": dict(top=8, n_correlation=50)}
+    cfg = GeneralizationConfig(**{**TINY, "selection": "rehearsed", "selection_trials": 12, "transfer_options": fast})
+    runs = tiny_run.runs
+    novel = "goblet"
+    library = [LearnedObject(n, runs[n].visual, runs[n].learned.with_bandwidths(position_bandwidth=0.01,
+                                                                               orientation_bandwidth=0.3))
+               for n in OBJECTS if n != novel]
+    kernels = {o.name: (runs[o.name].learned.position_bandwidth, runs[o.name].learned.orientation_bandwidth)
+               for o in library}
+    scores = [dict(s) for s in runs[novel].scores]
+    stage = gen_mod._select(cfg, out, novel, library, runs[novel].candidates, scores, runs[novel].visual, kernels,
+                            2, False)
+    assert (stage["criterion"], stage["library_trials"]) == ("rehearsed", 0)
+    assert stage["rehearsal_trials"] == 12 * len(scores)
+    for rec in scores:
+        r = rec["selection"]["rehearsal"]
+        assert r["trials"] == 12 and 0 <= r["successes"] <= 12
+    values = [gen_mod.selection_value(r, "rehearsed") for r in scores]
+    assert gen_mod._selected(scores, 1, "rehearsed") == sorted(range(len(values)), key=lambda i: (-values[i], i))[:1]
+
+    def forbidden(*a, **k):
+        raise AssertionError("a cached selection score was recomputed")
+
+    monkeypatch.setattr(gen_mod, "visual_rehearsal", forbidden)
     again = [dict(s) for s in runs[novel].scores]
     gen_mod._select(cfg, out, novel, library, runs[novel].candidates, again, runs[novel].visual, kernels, 2, False)
     assert [r["selection"] for r in again] == [r["selection"] for r in scores]

@@ -11,7 +11,7 @@ import graspdens as gd
 from graspdens.conventions import compose_poses, quat_from_axis_angle
 from graspdens.learning.generalize import LearnedObject, Part, generalized_density
 from graspdens.learning.selection import (SELECTIONS, executed_transfer, library_trials, refined_generality,
-                                          selection_value, visual_fit)
+                                          selection_value, visual_fit, visual_rehearsal)
 from graspdens.learning.settle import settled_density
 from graspdens.learning.transfer import PartAlignment
 
@@ -157,15 +157,48 @@ def test_refined_generality_is_high_at_the_right_pose_and_zero_far_away():
     assert far.value < 1e-3 and nothing.value == 0.0
 
 
+def test_visual_rehearsal_simulates_the_executed_transfer_on_the_visual_model():
+    # The grasps rehearsed are draws of the density stage v would execute from this part alone:
+    # recomputed here independently (executed_transfer, then the same draw seed), the simulator
+    # sees exactly those poses, and the outcome counts its successes.
+    obj = _plane_object("a")
+    part, model = _whole(obj), _plane(0.003)
+    from graspdens.learning.selection import refined_alignment_of
+
+    al = refined_alignment_of(part, model, seed=5, options=FAST)
+    seen = []
+
+    def simulate(poses):
+        seen.append(np.array(poses))
+        return poses[:, 0] > 0.0  # succeed on the +x half of the plane
+
+    out = visual_rehearsal(al, model, simulate, bandwidths=(0.001, 0.01), n_trials=120, seed=5, settle_seed=6,
+                           draw_seed=9, n=300)
+    h = executed_transfer([al], model, bandwidths=(0.001, 0.01), n=300, seed=5, settle_seed=6)
+    expected = h.sample(120, seed=9)
+    np.testing.assert_array_equal(seen[0], expected)
+    assert (out.name, out.trials, out.successes) == ("visual body", 120, int(np.sum(expected[:, 0] > 0.0)))
+    assert 0 < out.successes < out.trials  # the grasps fall on both halves: the count is informative
+    with pytest.raises(ValueError, match=r"simulate returned shape \(3,\), expected \(120,\)"):
+        visual_rehearsal(al, model, lambda p: np.ones(3, bool), bandwidths=(0.001, 0.01), n_trials=120, n=300)
+    with pytest.raises(TypeError, match="alignment must be a PartAlignment"):
+        visual_rehearsal(part, model, simulate, bandwidths=(0.001, 0.01))
+    with pytest.raises(ValueError, match="n_trials"):
+        visual_rehearsal(al, model, simulate, bandwidths=(0.001, 0.01), n_trials=0)
+
+
 # ----------------------------------------------------------------------------- selection value
 
 def test_selection_value_reads_each_criterion():
     rec = {"index": 0, "generality": 0.2, "visual_particles": 40,
            "selection": {"refined_generality": 0.1, "fit": {"coverage": 0.5},
                          "library_trials": {"b": {"trials": 100, "successes": 30},
-                                            "c": {"trials": 100, "successes": 10}}}}
+                                            "c": {"trials": 100, "successes": 10}},
+                         "rehearsal": {"trials": 50, "successes": 12}}}
     assert [selection_value(rec, s) for s in SELECTIONS] == pytest.approx([0.2, 0.1, 0.2, 0.5, 0.1,
-                                                                           0.5 * np.sqrt(40)])
+                                                                           0.5 * np.sqrt(40), 0.24])
+    # A part that aligned nowhere on the novel object rehearsed nothing: rate 0.
+    assert selection_value({**rec, "selection": {"rehearsal": {"trials": 0, "successes": 0}}}, "rehearsed") == 0.0
     with pytest.raises(ValueError, match="selection must be one of"):
         selection_value(rec, "best")
     with pytest.raises(ValueError, match="no selection scores"):
@@ -175,6 +208,8 @@ def test_selection_value_reads_each_criterion():
     assert selection_value(fit_only, "fit") == 0.4
     with pytest.raises(ValueError, match="no 'library_trials' score"):
         selection_value(fit_only, "trials_fit")
+    with pytest.raises(ValueError, match="no 'rehearsal' score"):
+        selection_value(fit_only, "rehearsed")
     # A part of fewer than FIT_MIN_POINTS visual particles: its coverage does not count.
     assert selection_value({**fit_only, "visual_particles": 29}, "fit") == 0.0
     assert selection_value({**rec, "visual_particles": 6}, "trials_fit") == 0.0

@@ -43,14 +43,16 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="stage v: 'thesis' = Eq. 5.4 as written; 'refined' (default, beyond the thesis) = "
                         "upright ICP refinement of the alignment, fine-kernel weights, grasps settled along "
                         "their approach")
-    g.add_argument("--selection", choices=SELECTIONS, default="covered",
-                   help="stage iv's criterion: 'covered' (default, beyond the thesis: the part's visual coverage "
-                        "of the novel object at its refined poses x sqrt(its visual points)); 'fit' (the coverage "
-                        "alone); 'generality' (Eq. 5.6, the thesis'); "
+    g.add_argument("--selection", choices=SELECTIONS, default="rehearsed",
+                   help="stage iv's criterion: 'rehearsed' (default, beyond the thesis: the success of the part's "
+                        "transferred grasps simulated on a body rebuilt from the novel object's visual model); "
+                        "'covered' (the part's visual coverage of the novel object at its refined poses x "
+                        "sqrt(its visual points)); 'fit' (the coverage alone); 'generality' (Eq. 5.6, the thesis'); "
                         "'refined' (Eq. 5.6 on the executed transfer), 'trials' (the executed transfer's success "
                         "simulated on the library objects), 'trials_fit' (trials x fit)")
     g.add_argument("--selection-trials", type=int, default=100,
-                   help="library trials per part and library object for --selection trials/trials_fit (default 100)")
+                   help="simulated trials per part for --selection rehearsed (on the visual body) and per part "
+                        "and library object for trials/trials_fit (default 100)")
     g.add_argument("--k", type=int, default=1, help="parts mixed in Eq. 5.7 (default 1)")
     g.add_argument("--execution-scale", type=float, default=EXECUTION_SCALE,
                    help=f"kernels of the generalisation-based density = the selected part's source kernels x this, "

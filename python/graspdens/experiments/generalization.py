@@ -9,10 +9,11 @@ ii.  leave-one-out: for each *novel* object ``o``, the library ``L = O \\ {o}`` 
 iii. ``parts`` candidate parts cut from ``L`` (Section 5.3.1), each scored by its generality
      ``m(p, L)`` (Eq. 5.6, ``c = 5``);
 iv.  the part of highest generality (``k = 1``; ``selection="generality"``, the thesis') — by
-     default (``selection="covered"``, beyond the thesis) the part whose visual points cover the
-     most of the novel object's visual model at its refined poses (coverage × √points); or
-     another criterion of
-     :mod:`graspdens.learning.selection` (library trials, refined generality);
+     default (``selection="rehearsed"``, beyond the thesis) the part whose transferred grasps
+     succeed most often when the robot rehearses them on a body rebuilt from the novel object's
+     visual model (:func:`~graspdens.grasp.visual_body.body_from_visual_model`); or another
+     criterion of :mod:`graspdens.learning.selection` (visual coverage, library trials, refined
+     generality);
 v.   ``o``'s generalisation-based initial density from it (Eq. 5.7 = Eq. 5.4 with one part), with
      the *execution* bandwidths (the source object's learned kernels); by default (``transfer =
      "refined"``, beyond the thesis) the part's alignment refined by upright ICP and its grasps
@@ -30,9 +31,9 @@ Layout of ``DIR`` (every file written atomically; a rerun skips what exists and 
     <object>/learn/                      exploration from it (a graspdens.learning run directory)
     <object>/parts-<key>/part-NNNN.json  candidate part NNNN of the leave-<object>-out library and
                                          its generality; <key> hashes everything the score depends on
-    <object>/selection-<key>/part-NNNN-<criterion>.json
+    <object>/selection-<key>/part-NNNN-<component>.json
                                          the other selection criteria's scores of that part (only
-                                         with selection != generality)
+                                         with selection != generality): fit, rehearsed, trials, refined
     <object>/generalization_initial.npz  generalisation-based initial density
     <object>/generalization/             exploration from it
     results.json, report.md, figures/    the tables and figures (rewritten by every run)
@@ -63,7 +64,8 @@ from ..learning.store import RunConfigError
 from ..learning.transfer import ALIGNMENT_VERSION, DEFAULT_C, NoAlignmentError
 from ..learning.refine import REFINE_VERSION
 from ..learning.selection import (SELECTION_VERSION, SELECTIONS, executed_transfer, library_alignments, library_trials,
-                                  refined_alignment_of, refined_generality, selection_value, visual_fit)
+                                  refined_alignment_of, refined_generality, selection_value, visual_fit,
+                                  visual_rehearsal)
 from .snap import snapped_density
 
 __all__ = ["DEFAULT_OBJECTS", "DEFAULT_PARTS", "DEFAULT_TRIALS", "DEFAULT_ROUNDS", "DEFAULT_EVALUATION",
@@ -116,9 +118,12 @@ class GeneralizationConfig:
     ``upright=True``; then every grasp settled along its approach to 1–4 mm from the surface,
     :func:`~graspdens.learning.settle.settled_density`). It does not change the ranking.
     ``selection``: stage iv's criterion (:data:`~graspdens.learning.selection.SELECTIONS`):
-    ``"covered"`` (the default, beyond the thesis: the part's visual coverage of the novel object
-    at its refined poses × √(its visual particles), chosen on one run's diagnostic and confirmed
-    on two held-out runs, docs/generalization.md), ``"fit"`` (the coverage alone), ``"generality"`` (Eq. 5.6, the thesis'), ``"refined"`` (Eq. 5.6 on the executed transfer),
+    ``"rehearsed"`` (the default, beyond the thesis: the success of ``selection_trials`` grasps of
+    the part's executed transfer simulated on a body rebuilt from the novel object's visual model,
+    :func:`~graspdens.learning.selection.visual_rehearsal`; docs/generalization.md, "Rehearsal on
+    the visual model"), ``"covered"`` (the part's visual coverage of the novel object at its
+    refined poses × √(its visual particles)), ``"fit"`` (the coverage alone), ``"generality"``
+    (Eq. 5.6, the thesis'), ``"refined"`` (Eq. 5.6 on the executed transfer),
     ``"trials"`` (the executed transfer's success simulated on the library objects,
     ``selection_trials`` trials per part and library object — counted in ``results.json``),
     or ``"trials_fit"`` (library trials × coverage).
@@ -142,7 +147,7 @@ class GeneralizationConfig:
     score_options: Mapping[str, int | float] = field(default_factory=dict)
     snap: bool = False
     transfer: str = "refined"
-    selection: str = "covered"
+    selection: str = "rehearsed"
     selection_trials: int = 100
     transfer_options: Mapping[str, Mapping[str, int | float]] = field(default_factory=dict)
 
@@ -361,7 +366,7 @@ def _rank(cfg: GeneralizationConfig, root: Path, novel: str, library: list[Learn
 
 #: Which cached components (files ``part-NNNN-<component>.json``) each selection criterion needs.
 _COMPONENTS = {"generality": (), "refined": ("refined",), "trials": ("trials",), "fit": ("fit",),
-               "trials_fit": ("trials", "fit"), "covered": ("fit",)}
+               "trials_fit": ("trials", "fit"), "covered": ("fit",), "rehearsed": ("rehearsed",)}
 
 
 class _Simulate:
@@ -378,19 +383,38 @@ class _Simulate:
         return np.array([r.success for r in self.sims[name].trials(poses, workers=self.workers, progress=False)])
 
 
+class _Rehearse:
+    """``rehearse(poses) → successes``: trials on the body rebuilt from the novel object's visual
+    model (:func:`~graspdens.grasp.visual_body.body_from_visual_model`), built on first use."""
+
+    def __init__(self, visual_model: R3S2Density, workers: int | None):
+        self.visual_model, self.workers, self.sim = visual_model, workers, None
+
+    def __call__(self, poses: np.ndarray) -> np.ndarray:
+        from ..grasp import GraspSimulator
+        from ..grasp.visual_body import body_from_visual_model
+
+        if self.sim is None:
+            self.sim = GraspSimulator(body_from_visual_model(self.visual_model))
+        return np.array([r.success for r in self.sim.trials(poses, workers=self.workers, progress=False)])
+
+
 def _selection_key(cfg: GeneralizationConfig, ranking_folder: str, novel_visual: R3S2Density,
                    exec_kernels: Mapping[str, tuple[float, float]]) -> str:
     """Hash of everything the selection scores depend on beyond the ranking's key: the refinement's
     version, the library trial count, the simulators (collision geometry) of the library objects,
-    the execution kernels and the novel object's visual model."""
+    the execution kernels, the construction of the body rehearsals run on, and the novel object's
+    visual model."""
     from ..grasp import GraspSimulator
+    from ..grasp.visual_body import VISUAL_BODY_DEFAULTS, VISUAL_BODY_VERSION
     from ..learning.runners import SimulatorRunner
 
     h = hashlib.sha256()
     h.update(json.dumps({"ranking": ranking_folder, "refine": REFINE_VERSION, "transfer": cfg.transfer, "trials": cfg.selection_trials,
                          "transfer_options": cfg.transfer_options,
                          "kernels": {k: list(v) for k, v in sorted(exec_kernels.items())},
-                         "simulators": {n: SimulatorRunner(GraspSimulator(n)).describe() for n in sorted(exec_kernels)}},
+                         "simulators": {n: SimulatorRunner(GraspSimulator(n)).describe() for n in sorted(exec_kernels)},
+                         "visual_body": {**VISUAL_BODY_DEFAULTS, "version": VISUAL_BODY_VERSION}},
                         sort_keys=True, default=str).encode())
     h.update(np.ascontiguousarray(novel_visual.particles).tobytes())
     return h.hexdigest()[:16]
@@ -398,13 +422,14 @@ def _selection_key(cfg: GeneralizationConfig, ranking_folder: str, novel_visual:
 
 def _selection_scores(cfg: GeneralizationConfig, folder: Path, novel: str, i: int, part: Part,
                       library: list[LearnedObject], novel_visual: R3S2Density, exec_bw: tuple[float, float],
-                      simulate: _Simulate) -> dict:
+                      simulate: _Simulate, rehearse: _Rehearse) -> dict:
     """The components of part ``i``'s selection scores that ``cfg.selection`` needs, each cached in
     its own file (a rerun, or another criterion using the same component, reads it back)."""
     sel_seed = _derived(cfg.seed, _key(novel), 8, i)
     refined = cfg.transfer == "refined"  # the criteria score the transfer stage v executes
     out: dict = {}
     alignments = None
+    align_seed = _derived(cfg.seed, _key(novel), 5)  # stage v's streams: the density it would execute
     for comp in _COMPONENTS[cfg.selection]:
         path = folder / f"part-{i:04d}-{comp}.json"
         if path.exists():
@@ -421,10 +446,21 @@ def _selection_scores(cfg: GeneralizationConfig, folder: Path, novel: str, i: in
             lt = library_trials(part, library, simulate, bandwidths=exec_bw, n_trials=cfg.selection_trials, c=cfg.c,
                                 seed=sel_seed, refined=refined, alignments=alignments)
             rec = {"library_trials": {o.name: {"trials": o.trials, "successes": o.successes} for o in lt}}
+        elif comp == "rehearsed":
+            try:
+                al = refined_alignment_of(part, novel_visual, c=cfg.c, seed=align_seed, refined=refined,
+                                          options=cfg.transfer_options)
+                r = visual_rehearsal(al, novel_visual, rehearse, bandwidths=exec_bw, n_trials=cfg.selection_trials,
+                                     c=cfg.c, seed=align_seed, settle_seed=_derived(cfg.seed, _key(novel), 6),
+                                     draw_seed=_derived(cfg.seed, _key(novel), 9, i), n=cfg.density_particles,
+                                     refined=refined)
+                rec = {"rehearsal": {"trials": r.trials, "successes": r.successes}}
+            except NoAlignmentError:
+                rec = {"rehearsal": {"trials": 0, "successes": 0}}
         else:
             try:
-                al = refined_alignment_of(part, novel_visual, c=cfg.c, seed=_derived(cfg.seed, _key(novel), 5),
-                                          refined=refined, options=cfg.transfer_options)
+                al = refined_alignment_of(part, novel_visual, c=cfg.c, seed=align_seed, refined=refined,
+                                          options=cfg.transfer_options)
                 fit = visual_fit(al, novel_visual)
                 rec = {"fit": {"coverage": fit.coverage, "best_coverage": fit.best_coverage,
                                "residual": None if not math.isfinite(fit.residual) else fit.residual}}
@@ -445,15 +481,17 @@ def _select(cfg: GeneralizationConfig, root: Path, novel: str, library: list[Lea
         return {"criterion": "generality", "library_trials": 0, "seconds": 0.0}
     ranking_folder = f"parts-{_ranking_key(cfg, novel, library)}"
     folder = root / novel / f"selection-{_selection_key(cfg, ranking_folder, novel_visual, exec_kernels)}"
-    simulate = _Simulate(workers)
+    simulate, rehearse = _Simulate(workers), _Rehearse(novel_visual, workers)
     for i, (part, rec) in enumerate(zip(parts, scores)):
         rec["selection"] = _selection_scores(cfg, folder, novel, i, part, library, novel_visual,
-                                             exec_kernels[part.source], simulate)
+                                             exec_kernels[part.source], simulate, rehearse)
         _say(progress, f"{novel}: part {i + 1}/{len(parts)} ({part.source}) {cfg.selection} = "
                        f"{selection_value(rec, cfg.selection):.3f}")
     trials = sum(o["trials"] for r in scores for o in r["selection"].get("library_trials", {}).values())
+    rehearsals = sum(r["selection"].get("rehearsal", {}).get("trials", 0) for r in scores)
     seconds = sum(v for r in scores for k, v in r["selection"].items() if k.endswith("_seconds"))
-    return {"criterion": cfg.selection, "library_trials": int(trials), "seconds": round(float(seconds), 1)}
+    return {"criterion": cfg.selection, "library_trials": int(trials), "rehearsal_trials": int(rehearsals),
+            "seconds": round(float(seconds), 1)}
 
 
 def _selected(scores: list[dict], k: int, selection: str = "generality") -> list[int]:

@@ -25,6 +25,8 @@ _SELECTION_TEXT = {
     "trials_fit": "library trials' success × visual coverage of the novel object (beyond the thesis)",
     "covered": "visual coverage of the novel object by the part at its refined poses × √(its visual "
                "particles): the covered surface (beyond the thesis)",
+    "rehearsed": "success of the executed transfer simulated on a body rebuilt from the novel object's visual "
+                 "model: the robot rehearsing the part's grasps on what it sees (beyond the thesis)",
 }
 
 
@@ -121,9 +123,10 @@ def report_text(result) -> str:
     lines += ["", "## Selected parts (Figures 5.9, 5.10)", "",
               f"The best part under the selection criterion ({cfg.selection}) of each leave-one-out library "
               "(centre and radius in the source object's frame; span = largest distance between its "
-              "particles); library trials = the stage's simulated trials on the library objects.", "",
+              "particles); simulated trials = the stage's trials on the library objects / on the body rebuilt from "
+              "the novel object's visual model (neither touches the novel object).", "",
               "| novel object | source | centre (mm) | radius (mm) | span (mm) | generality ± s.e. | f per object "
-              "| selection score | library trials |",
+              "| selection score | simulated trials (library / visual body) |",
               "|---|---|---|---:|---:|---:|---|---:|---:|"]
     from ..learning.selection import selection_value
 
@@ -134,7 +137,7 @@ def report_text(result) -> str:
         sel = o.get("selection", {})
         lines.append(f"| {name} | {p['source']} | ({centre}) | {1e3 * p['radius']:.0f} | {1e3 * p['span']:.0f} "
                      f"| {p['generality']:.3f} ± {p['stderr']:.3f} | {per} "
-                     f"| {selection_value(p, cfg.selection):.3f} | {sel.get('library_trials', 0)} |")
+                     f"| {selection_value(p, cfg.selection):.3f} | {sel.get('library_trials', 0)} / {sel.get('rehearsal_trials', 0)} |")
     figs = result.figures
     if figs:
         lines += ["", "## Figures", ""]

@@ -8,6 +8,8 @@
 
 Grasp densities (SPEC §5): ``initial_density`` from an object's surface, ``demonstration_density``
 from teacher poses, ``empirical_density`` from trial outcomes by importance sampling.
+``body_from_visual_model`` rebuilds a body to run trials on from a surface-point visual model
+(an object seen, not meshed).
 """
 
 import os as _os
@@ -23,9 +25,11 @@ from .density import approach_poses, demonstration_density, empirical_density, i
 from .objects import BUILTIN_OBJECTS, GraspObject, assets_dir, load_object
 from .quality import contact_wrenches, ferrari_canny
 from .simulator import REASONS, Contacts, GraspSimulator, TrialResult
+from .visual_body import body_from_visual_model
 
 __all__ = [
     "ferrari_canny", "contact_wrenches", "GraspSimulator", "TrialResult", "Contacts", "REASONS",
     "GraspObject", "load_object", "assets_dir", "BUILTIN_OBJECTS",
     "approach_poses", "initial_density", "demonstration_density", "empirical_density",
+    "body_from_visual_model",
 ]

@@ -3,7 +3,8 @@ the thesis' Eq. 5.6). docs/generalization.md, "Part selection", has the method a
 
 Every criterion here uses only what a robot has before it touches the novel object: the library
 objects (visual models, learned densities, and grasp *trials on library objects*, which are known
-and explored) and the novel object's visual model. None runs a trial on the novel object.
+and explored) and the novel object's visual model. None runs a trial on the novel object; one
+(``rehearsed``) runs trials on a body rebuilt from its visual model.
 
 * :func:`executed_transfer` — the transfer stage v executes, as one function: Eq. 5.7 with each
   part's alignment refined by upright ICP (:func:`~.refine.refine_alignment`, ``upright=True``)
@@ -21,6 +22,10 @@ and explored) and the novel object's visual model. None runs a trial on the nove
   (2 mm) with normals within 30°, averaged over the refined poses by their weights (the mixture
   the transferred grasps are drawn from); ``residual`` = the RMS point-to-plane distance of the
   covered points (m).
+* :func:`visual_rehearsal` — the executed transfer onto the novel object's visual model, its
+  grasps simulated on the body :func:`~graspdens.grasp.visual_body.body_from_visual_model` rebuilds
+  from that visual model: the robot rehearsing the part's grasps on what it sees (the finger
+  contacts on the seen surface, which coverage does not model).
 """
 from __future__ import annotations
 
@@ -42,14 +47,17 @@ from .settle import settled_density
 from .transfer import DEFAULT_C, NoAlignmentError, PartAlignment, align_part, alignment_mixture
 
 __all__ = ["FIT_MAX_ANGLE", "FIT_MIN_POINTS", "FIT_TOLERANCE", "SELECTION_VERSION", "SELECTIONS", "TransferOutcome", "VisualFit", "executed_transfer",
-           "library_alignments", "library_trials", "refined_alignment_of", "refined_generality", "selection_value", "visual_fit"]
+           "library_alignments", "library_trials", "refined_alignment_of", "refined_generality", "selection_value", "visual_fit",
+           "visual_rehearsal"]
 
 #: Selection criteria of the experiment's stage iv (``--selection``): ``generality`` = Eq. 5.6 as
 #: the thesis writes it (Eq. 5.4's raw h); ``refined`` = Eq. 5.6 on the executed transfer;
 #: ``trials`` = success of the executed transfer simulated on the library objects; ``fit`` = the
 #: part's visual coverage of the novel object; ``trials_fit`` = trials × coverage; ``covered`` =
-#: coverage × √(the part's visual particles), the covered surface rather than its fraction.
-SELECTIONS = ("generality", "refined", "trials", "fit", "trials_fit", "covered")
+#: coverage × √(the part's visual particles), the covered surface rather than its fraction;
+#: ``rehearsed`` = success of the executed transfer simulated on the body rebuilt from the novel
+#: object's visual model (:func:`visual_rehearsal`).
+SELECTIONS = ("generality", "refined", "trials", "fit", "trials_fit", "covered", "rehearsed")
 #: Version of the criteria's definitions (recorded by the experiment; 2: parts with fewer than
 #: FIT_MIN_POINTS visual particles score 0 under ``fit`` and ``trials_fit``).
 SELECTION_VERSION = 2
@@ -143,7 +151,8 @@ def executed_transfer(parts: Part | Sequence[Part] | Sequence[PartAlignment], vi
 
 @dataclass(frozen=True)
 class TransferOutcome:
-    """Simulated trials of a part's executed transfer on one library object ``name``."""
+    """Simulated trials of a part's executed transfer on one library object ``name`` (or on the
+    body rebuilt from the novel object's visual model, ``"visual body"``)."""
 
     name: str
     trials: int
@@ -243,6 +252,29 @@ def library_trials(part: Part, library: Sequence[LearnedObject], simulate: Calla
     return out
 
 
+def visual_rehearsal(alignment: PartAlignment, visual_model: R3S2Density,
+                     simulate: Callable[[NDArray[np.float64]], NDArray[np.bool_]], *, bandwidths: tuple[float, float],
+                     n_trials: int = 100, c: float = DEFAULT_C, seed: int = 0, settle_seed: int | None = None,
+                     draw_seed: int | None = None, n: int = 2000, refined: bool = True) -> TransferOutcome:
+    """Rehearsal of a part on the novel object's visual model: ``n_trials`` grasps drawn (seed
+    ``draw_seed``, default derived from ``seed``) from :func:`executed_transfer` of ``alignment``
+    (from :func:`refined_alignment_of`, same ``seed``) onto ``visual_model`` — with one part, the
+    density stage v would execute — at the execution kernels ``bandwidths``, run by
+    ``simulate(poses (m, 7)) → successes (m,) bool``, a simulator of the body rebuilt from
+    ``visual_model`` (:func:`~graspdens.grasp.visual_body.body_from_visual_model`). The outcome is
+    named ``"visual body"``: these trials touch no real object."""
+    if not isinstance(alignment, PartAlignment):
+        raise TypeError(f"alignment must be a PartAlignment, got {type(alignment).__name__}")
+    n_trials = check_count(n_trials, "n_trials", hi=1_000_000)
+    h = executed_transfer([alignment], visual_model, bandwidths=bandwidths, c=c, n=n, seed=seed,
+                          settle_seed=settle_seed, refined=refined)
+    draws = h.sample(n_trials, seed=_derived(seed, 9) if draw_seed is None else check_seed(draw_seed))
+    ok = np.asarray(simulate(draws), dtype=bool)
+    if ok.shape != (n_trials,):
+        raise ValueError(f"simulate returned shape {ok.shape}, expected ({n_trials},)")
+    return TransferOutcome("visual body", n_trials, int(ok.sum()))
+
+
 @dataclass(frozen=True)
 class VisualFit:
     """Fit of a part's visual points to a visual model at its refined poses: ``coverage`` ∈ [0, 1]
@@ -304,7 +336,8 @@ def selection_value(record: Mapping, selection: str) -> float:
     × √(visual particles): a small part covers a smooth surface by chance — its coverage of n
     points has a standard error up to 0.5/√n — so the fraction alone favours tiny parts; the
     square root weighs how much surface is covered without letting the largest parts, which
-    cover little, win on size)."""
+    cover little, win on size), ``rehearsed`` (the success rate of :func:`visual_rehearsal`,
+    ``record["selection"]["rehearsal"]``)."""
     if selection not in SELECTIONS:
         raise ValueError(f"selection must be one of {', '.join(SELECTIONS)}, got {selection!r}")
     if selection == "generality":
@@ -315,6 +348,9 @@ def selection_value(record: Mapping, selection: str) -> float:
     try:
         if selection == "refined":
             return float(sel["refined_generality"])
+        if selection == "rehearsed":
+            rehearsal = sel["rehearsal"]
+            return rehearsal["successes"] / rehearsal["trials"] if rehearsal["trials"] else 0.0
         if selection == "trials" or selection == "trials_fit":
             trials = sum(o["trials"] for o in sel["library_trials"].values())
             rate = sum(o["successes"] for o in sel["library_trials"].values()) / trials if trials else 0.0
