@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import shutil
 
 import numpy as np
@@ -305,6 +306,27 @@ def test_rehearsed_selection_simulates_each_candidate_on_the_visual_body_and_cac
     again = [dict(s) for s in runs[novel].scores]
     gen_mod._select(cfg, out, novel, library, runs[novel].candidates, again, runs[novel].visual, kernels, 2, False)
     assert [r["selection"] for r in again] == [r["selection"] for r in scores]
+
+
+def test_selection_diagnostic_records_every_criterion_and_resumes(tiny_run, tmp_path):
+    # The diagnostic of a finished run: one line per candidate with the true transfer success and
+    # every criterion; a rerun appends nothing; the correlations read the file back.
+    from graspdens.experiments.selection_diagnostic import CRITERIA, correlations, diagnose
+    from graspdens.learning.selection import FIT_MIN_POINTS
+
+    out = tmp_path / "diag.jsonl"
+    diagnose(tiny_run.out, out, trials=10, library_trials_n=0, workers=2, objects=["mug"], progress=False)
+    lines = [json.loads(s) for s in out.read_text().splitlines()]
+    assert [d["index"] for d in lines] == list(range(TINY["parts"]))
+    for d in lines:
+        assert set(CRITERIA) <= set(d) and d["novel"] == "mug" and d["true_trials"] == 10
+        assert 0.0 <= d["true"] <= 1.0 and 0.0 <= d["rehearsed"] <= 1.0
+        n_visual = len(tiny_run.runs["mug"].candidates[d["index"]].visual)
+        assert d["covered"] == pytest.approx(d["fit"] * math.sqrt(n_visual) if n_visual >= FIT_MIN_POINTS else 0.0)
+    diagnose(tiny_run.out, out, trials=10, library_trials_n=0, workers=2, objects=["mug"], progress=False)
+    assert len(out.read_text().splitlines()) == len(lines)
+    corr = correlations(out)
+    assert corr["mug"]["n"] == len(lines) and set(CRITERIA) <= set(corr["pooled"])
 
 
 def _plane_model(n=400, seed=0):

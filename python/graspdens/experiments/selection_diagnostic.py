@@ -12,8 +12,10 @@ For every candidate part of every leave-one-out library of the experiment in ``D
   should predict (a diagnostic only: no criterion sees it);
 * every criterion of :mod:`graspdens.learning.selection`: the thesis' generality (from the
   experiment's part record), the refined generality, library trials (``--library-trials`` per
-  library object), the visual fit on the novel object, and the part's own grasps simulated on
-  its source object (``own``);
+  library object), the visual fit on the novel object and the covered surface (``covered``),
+  the rehearsal on the body rebuilt from the novel object's visual model (``rehearsed``:
+  ``--trials`` grasps of the same density, drawn independently of ``true``'s), and the part's
+  own grasps simulated on its source object (``own``);
 * seconds and trial counts.
 
 One JSON line per candidate, appended as soon as it is computed (a rerun skips the candidates
@@ -24,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import time
 from pathlib import Path
@@ -31,28 +34,33 @@ from pathlib import Path
 import numpy as np
 
 from ..density import load_density
+from ..grasp.visual_body import body_from_visual_model
 from ..learning.parts import LearnedObject, candidate_parts
-from ..learning.selection import (executed_transfer, library_alignments, library_trials, refined_alignment_of,
-                                  refined_generality, visual_fit)
+from ..learning.selection import (FIT_MIN_POINTS, executed_transfer, library_alignments, library_trials,
+                                  refined_alignment_of, refined_generality, visual_fit)
 from .generalization import GeneralizationConfig, _derived, _key, _visual_model, execution_kernels
 
 __all__ = ["CRITERIA", "correlations", "diagnose", "main"]
 
 #: Columns of a diagnostic line that are criteria (larger should predict larger ``true``).
-CRITERIA = ("generality", "refined", "trials", "fit", "trials_fit", "own")
+CRITERIA = ("generality", "refined", "trials", "fit", "trials_fit", "covered", "rehearsed", "own")
 
 
 class _Simulators:
-    def __init__(self, workers: int):
+    """``simulate(name, poses) → successes`` on the built-in object ``name``, or on
+    ``objects[name]`` (a :class:`~graspdens.grasp.GraspObject`) when given."""
+
+    def __init__(self, workers: int, objects: dict | None = None):
         from ..grasp import GraspSimulator
 
         self._make = GraspSimulator
         self._sims: dict = {}
+        self._objects = objects or {}
         self.workers = workers
 
     def __call__(self, name: str, poses) -> np.ndarray:
         if name not in self._sims:
-            self._sims[name] = self._make(name)
+            self._sims[name] = self._make(self._objects.get(name, name))
         res = self._sims[name].trials(np.asarray(poses), workers=self.workers, progress=False)
         return np.array([r.success for r in res], dtype=bool)
 
@@ -77,6 +85,7 @@ def diagnose(run_dir: str | Path, out: str | Path, *, trials: int = 150, library
     if out.exists():
         done = {(d["novel"], d["index"]) for d in map(json.loads, out.read_text().splitlines()) if d}
     simulate = _Simulators(workers)
+    bodies = _Simulators(workers, {n: body_from_visual_model(visual[n]) for n in names})
     for novel in objects or names:
         library = [lib_all[n] for n in names if n != novel]
         parts = candidate_parts(library, int(cfg["parts"]), seed=_derived(seed, _key(novel)))
@@ -97,7 +106,12 @@ def diagnose(run_dir: str | Path, out: str | Path, *, trials: int = 150, library
             al = refined_alignment_of(part, visual[novel], c=c, seed=s5)
             h = executed_transfer([al], visual[novel], bandwidths=exec_bw, c=c, seed=s5, settle_seed=s6)
             true = simulate(novel, h.sample(trials, seed=_derived(seed, _key(novel), 9, i)))
+            # The experiment rehearses the draws of stream 9, the ones `true` runs on the object; a
+            # fresh stream here keeps the two estimates' sampling errors independent.
+            rehearsed = bodies(novel, h.sample(trials, seed=_derived(seed, _key(novel), 10, i)))
             fit = visual_fit(al, visual[novel])
+            n_visual = len(part.visual)
+            covered = fit.coverage * math.sqrt(n_visual) if n_visual >= FIT_MIN_POINTS else 0.0
             sel_seed = _derived(seed, _key(novel), 8, i)
             als = library_alignments(part, library, c=c, seed=sel_seed)
             rg = refined_generality(part, library, c=c, seed=sel_seed, alignments=als)
@@ -116,14 +130,15 @@ def diagnose(run_dir: str | Path, out: str | Path, *, trials: int = 150, library
                     "generality": rec["generality"], "refined": rg.value, "refined_stderr": rg.stderr,
                     "trials": lt_rate, "library_trials": {o.name: [o.trials, o.successes] for o in lt},
                     "fit": fit.coverage, "fit_best": fit.best_coverage, "fit_residual": fit.residual,
-                    "trials_fit": lt_rate * fit.coverage, "own": float(own),
+                    "trials_fit": lt_rate * fit.coverage, "covered": covered,
+                    "rehearsed": float(rehearsed.mean()), "own": float(own),
                     "ess_novel": al.ess, "seconds": round(time.perf_counter() - t0, 1)}
             with out.open("a") as fh:
                 fh.write(json.dumps(line) + "\n")
             if progress:
                 print(f"[selection diagnostic] {novel} {i} ({part.source}, r {part.radius * 1e3:.0f} mm): "
                       f"true {line['true']:.2f} | m {line['generality']:.3f} refined {rg.value:.3f} "
-                      f"trials {lt_rate:.2f} fit {fit.coverage:.2f} own {line['own']:.2f} "
+                      f"trials {lt_rate:.2f} fit {fit.coverage:.2f} rehearsed {line['rehearsed']:.2f} own {line['own']:.2f} "
                       f"({line['seconds']} s)", file=sys.stderr, flush=True)
     return out
 
