@@ -315,15 +315,18 @@ def test_selection_diagnostic_records_every_criterion_and_resumes(tiny_run, tmp_
     from graspdens.learning.selection import FIT_MIN_POINTS
 
     out = tmp_path / "diag.jsonl"
-    diagnose(tiny_run.out, out, trials=10, library_trials_n=0, workers=2, objects=["mug"], progress=False)
+    diagnose(tiny_run.out, out, trials=10, library_trials_n=0, workers=2, objects=["mug"], progress=False,
+             refined=False)
     lines = [json.loads(s) for s in out.read_text().splitlines()]
     assert [d["index"] for d in lines] == list(range(TINY["parts"]))
     for d in lines:
         assert set(CRITERIA) <= set(d) and d["novel"] == "mug" and d["true_trials"] == 10
         assert 0.0 <= d["true"] <= 1.0 and 0.0 <= d["rehearsed"] <= 1.0
+        assert math.isnan(d["refined"]) and math.isnan(d["trials"])  # skipped criteria read nan
         n_visual = len(tiny_run.runs["mug"].candidates[d["index"]].visual)
         assert d["covered"] == pytest.approx(d["fit"] * math.sqrt(n_visual) if n_visual >= FIT_MIN_POINTS else 0.0)
-    diagnose(tiny_run.out, out, trials=10, library_trials_n=0, workers=2, objects=["mug"], progress=False)
+    diagnose(tiny_run.out, out, trials=10, library_trials_n=0, workers=2, objects=["mug"], progress=False,
+             refined=False)
     assert len(out.read_text().splitlines()) == len(lines)
     corr = correlations(out)
     assert corr["mug"]["n"] == len(lines) and set(CRITERIA) <= set(corr["pooled"])

@@ -73,9 +73,11 @@ __all__ = ["DEFAULT_OBJECTS", "DEFAULT_PARTS", "DEFAULT_TRIALS", "DEFAULT_ROUNDS
            "run_generalization"]
 
 DEFAULT_OBJECTS = ("goblet", "mug", "teapot", "wine_glass")
-#: The thesis scores 100 parts per training triple (≈ 10 min of alignments on 2 cores); 20 keep a
-#: default run near 20 minutes. ``--parts 100`` is the thesis' size.
-DEFAULT_PARTS = 20
+#: The thesis scores 100 parts per training triple. Stage iv's rehearsal refines one alignment and
+#: runs 100 trials per part (1–8 s), so 40 parts keep the issue's full-count run near 20 minutes on
+#: 2 cores; 20 would miss the teapot's transferable part at seed 0 (candidate 22, docs/generalization.md).
+#: ``--parts 100`` is the thesis' size.
+DEFAULT_PARTS = 40
 #: Trials per exploration, split over ``DEFAULT_ROUNDS`` rounds: round 0 (the trials drawn from
 #: the initial density, the ones Table 5.3 compares) holds ``trials / rounds`` of them.
 DEFAULT_TRIALS = 6000
@@ -430,6 +432,17 @@ def _selection_scores(cfg: GeneralizationConfig, folder: Path, novel: str, i: in
     out: dict = {}
     alignments = None
     align_seed = _derived(cfg.seed, _key(novel), 5)  # stage v's streams: the density it would execute
+    on_novel: list = []  # the part's alignment on the novel object (None: none), shared by fit and rehearsal
+
+    def novel_alignment():
+        if not on_novel:
+            try:
+                on_novel.append(refined_alignment_of(part, novel_visual, c=cfg.c, seed=align_seed, refined=refined,
+                                                     options=cfg.transfer_options))
+            except NoAlignmentError:
+                on_novel.append(None)
+        return on_novel[0]
+
     for comp in _COMPONENTS[cfg.selection]:
         path = folder / f"part-{i:04d}-{comp}.json"
         if path.exists():
@@ -447,25 +460,23 @@ def _selection_scores(cfg: GeneralizationConfig, folder: Path, novel: str, i: in
                                 seed=sel_seed, refined=refined, alignments=alignments)
             rec = {"library_trials": {o.name: {"trials": o.trials, "successes": o.successes} for o in lt}}
         elif comp == "rehearsed":
-            try:
-                al = refined_alignment_of(part, novel_visual, c=cfg.c, seed=align_seed, refined=refined,
-                                          options=cfg.transfer_options)
+            al = novel_alignment()
+            if al is None:
+                rec = {"rehearsal": {"trials": 0, "successes": 0}}
+            else:
                 r = visual_rehearsal(al, novel_visual, rehearse, bandwidths=exec_bw, n_trials=cfg.selection_trials,
                                      c=cfg.c, seed=align_seed, settle_seed=_derived(cfg.seed, _key(novel), 6),
                                      draw_seed=_derived(cfg.seed, _key(novel), 9, i), n=cfg.density_particles,
                                      refined=refined)
                 rec = {"rehearsal": {"trials": r.trials, "successes": r.successes}}
-            except NoAlignmentError:
-                rec = {"rehearsal": {"trials": 0, "successes": 0}}
         else:
-            try:
-                al = refined_alignment_of(part, novel_visual, c=cfg.c, seed=align_seed, refined=refined,
-                                          options=cfg.transfer_options)
+            al = novel_alignment()
+            if al is None:
+                rec = {"fit": {"coverage": 0.0, "best_coverage": 0.0, "residual": None}}
+            else:
                 fit = visual_fit(al, novel_visual)
                 rec = {"fit": {"coverage": fit.coverage, "best_coverage": fit.best_coverage,
                                "residual": None if not math.isfinite(fit.residual) else fit.residual}}
-            except NoAlignmentError:
-                rec = {"fit": {"coverage": 0.0, "best_coverage": 0.0, "residual": None}}
         rec[f"{comp}_seconds"] = round(time.perf_counter() - t0, 3)
         atomic_write_text(path, json.dumps(rec, indent=1))
         out.update(rec)

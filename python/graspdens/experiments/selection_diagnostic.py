@@ -2,7 +2,7 @@
 selection"). A diagnostic over the candidates of a finished generalisation experiment:
 
     python -m graspdens.experiments.selection_diagnostic DIR --out diag.jsonl [--trials 150]
-                                                          [--library-trials 100] [--workers 2]
+                                                          [--library-trials 100] [--no-refined] [--workers 2]
 
 For every candidate part of every leave-one-out library of the experiment in ``DIR`` it records
 
@@ -35,6 +35,7 @@ import numpy as np
 
 from ..density import load_density
 from ..grasp.visual_body import body_from_visual_model
+from ..learning.generality import Estimate
 from ..learning.parts import LearnedObject, candidate_parts
 from ..learning.selection import (FIT_MIN_POINTS, executed_transfer, library_alignments, library_trials,
                                   refined_alignment_of, refined_generality, visual_fit)
@@ -66,7 +67,7 @@ class _Simulators:
 
 
 def diagnose(run_dir: str | Path, out: str | Path, *, trials: int = 150, library_trials_n: int = 100,
-             workers: int = 2, objects: list[str] | None = None, progress: bool = True) -> Path:
+             workers: int = 2, objects: list[str] | None = None, progress: bool = True, refined: bool = True) -> Path:
     """Write the diagnostic lines of the experiment in ``run_dir`` to ``out`` (module docstring)."""
     root = Path(run_dir)
     cfg = json.loads((root / "config.json").read_text())
@@ -113,8 +114,11 @@ def diagnose(run_dir: str | Path, out: str | Path, *, trials: int = 150, library
             n_visual = len(part.visual)
             covered = fit.coverage * math.sqrt(n_visual) if n_visual >= FIT_MIN_POINTS else 0.0
             sel_seed = _derived(seed, _key(novel), 8, i)
-            als = library_alignments(part, library, c=c, seed=sel_seed)
-            rg = refined_generality(part, library, c=c, seed=sel_seed, alignments=als)
+            # The library criteria align the part on every library object (2 refined alignments, most
+            # of a candidate's time); refined=False and library_trials_n=0 skip them (they read nan).
+            als = library_alignments(part, library, c=c, seed=sel_seed) if refined or library_trials_n > 0 else None
+            rg = (refined_generality(part, library, c=c, seed=sel_seed, alignments=als) if refined
+                  else Estimate(float("nan"), float("nan"), 0))
             if library_trials_n > 0:
                 lt = library_trials(part, library, simulate, bandwidths=exec_bw, n_trials=library_trials_n, c=c,
                                     seed=sel_seed, alignments=als)
@@ -174,13 +178,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--trials", type=int, default=150)
     ap.add_argument("--library-trials", type=int, default=100,
                     help="library trials per part and object (0: skip the trials criteria)")
+    ap.add_argument("--no-refined", action="store_true", help="skip the refined generality (reads nan)")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--objects", nargs="+")
     ap.add_argument("--report", action="store_true", help="only print the correlations of --out")
     a = ap.parse_args(argv)
     if not a.report:
         diagnose(a.run_dir, a.out, trials=a.trials, library_trials_n=a.library_trials, workers=a.workers,
-                 objects=a.objects)
+                 objects=a.objects, refined=not a.no_refined)
     print(json.dumps(correlations(a.out), indent=1))
     return 0
 
