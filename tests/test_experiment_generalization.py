@@ -227,28 +227,41 @@ def test_command_line(tmp_path, capsys):
     assert "at least 3" in capsys.readouterr().err
 
 
-def test_selection_stage_scores_every_candidate_counts_its_trials_and_caches(tiny_run, tmp_path, monkeypatch):
-    # Stage iv with selection = trials_fit on the tiny run's libraries: every candidate gets the
-    # library trials (selection_trials per library object other than its source) and a visual
-    # fit; the best under the criterion is chosen; a rerun reads the cached scores back.
+def _stage_iv(tiny_run, tmp_path, novel: str, **overrides):
+    """Stage iv of the tiny run's leave-``novel``-out library, in a copy of its directory, with
+    TINY's configuration, small alignments and ``overrides``: ``run() → (stage, part records)``,
+    each call on fresh copies of the part records."""
     from graspdens.learning.parts import LearnedObject
 
     out = tmp_path / "copy"
     shutil.copytree(tiny_run.out, out)
-    cfg = GeneralizationConfig(**{**TINY, "selection": "trials_fit", "selection_trials": 8,
-                                  "transfer_options": {"align": dict(n_proposals=150, n_refine=60, refine_rounds=1,
-                                                                     n_correlation=50),
-                                                       "refine": dict(top=8, n_correlation=50)}})
+    fast = {"align": dict(n_proposals=150, n_refine=60, refine_rounds=1, n_correlation=50),
+            "refine": dict(top=8, n_correlation=50)}
+    cfg = GeneralizationConfig(**{**TINY, "transfer_options": fast, **overrides})
     runs = tiny_run.runs
-    novel = "mug"
     library = [LearnedObject(n, runs[n].visual, runs[n].learned.with_bandwidths(position_bandwidth=0.01,
                                                                                orientation_bandwidth=0.3))
                for n in OBJECTS if n != novel]
     kernels = {o.name: (runs[o.name].learned.position_bandwidth, runs[o.name].learned.orientation_bandwidth)
                for o in library}
-    scores = [dict(s) for s in runs[novel].scores]
-    stage = gen_mod._select(cfg, out, novel, library, runs[novel].candidates, scores, runs[novel].visual, kernels,
-                            2, False)
+
+    def run():
+        scores = [dict(s) for s in runs[novel].scores]
+        stage = gen_mod._select(cfg, out, novel, library, runs[novel].candidates, scores, runs[novel].visual,
+                                kernels, 2, False)
+        return stage, scores
+
+    return run
+
+
+def test_selection_stage_scores_every_candidate_counts_its_trials_and_caches(tiny_run, tmp_path, monkeypatch):
+    # Stage iv with selection = trials_fit on the tiny run's libraries: every candidate gets the
+    # library trials (selection_trials per library object other than its source) and a visual
+    # fit; the best under the criterion is chosen; a rerun reads the cached scores back.
+    novel = "mug"
+    stage_iv = _stage_iv(tiny_run, tmp_path, novel, selection="trials_fit", selection_trials=8)
+    stage, scores = stage_iv()
+    runs = tiny_run.runs
     assert stage["criterion"] == "trials_fit"
     assert stage["library_trials"] == 8 * len(scores)  # three objects: one library object per part
     for part, rec in zip(runs[novel].candidates, scores):
@@ -264,9 +277,7 @@ def test_selection_stage_scores_every_candidate_counts_its_trials_and_caches(tin
 
     monkeypatch.setattr(gen_mod, "library_trials", forbidden)
     monkeypatch.setattr(gen_mod, "visual_fit", forbidden)
-    again = [dict(s) for s in runs[novel].scores]
-    gen_mod._select(cfg, out, novel, library, runs[novel].candidates, again, runs[novel].visual, kernels, 2, False)
-    assert [r["selection"] for r in again] == [r["selection"] for r in scores]
+    assert [r["selection"] for r in stage_iv()[1]] == [r["selection"] for r in scores]
 
 
 def test_rehearsed_selection_simulates_each_candidate_on_the_visual_body_and_caches(tiny_run, tmp_path, monkeypatch):
@@ -274,23 +285,8 @@ def test_rehearsed_selection_simulates_each_candidate_on_the_visual_body_and_cac
     # object's visual model is simulated selection_trials times on the body rebuilt from that
     # model (no library trial, no trial on the novel object); the best rate is chosen; a rerun
     # reads the cached scores back.
-    from graspdens.learning.parts import LearnedObject
-
-    out = tmp_path / "copy"
-    shutil.copytree(tiny_run.out, out)
-    fast = {"align": dict(n_proposals=150, n_refine=60, refine_rounds=1, n_correlation=50),
-            "refine": dict(top=8, n_correlation=50)}
-    cfg = GeneralizationConfig(**{**TINY, "selection": "rehearsed", "selection_trials": 12, "transfer_options": fast})
-    runs = tiny_run.runs
-    novel = "goblet"
-    library = [LearnedObject(n, runs[n].visual, runs[n].learned.with_bandwidths(position_bandwidth=0.01,
-                                                                               orientation_bandwidth=0.3))
-               for n in OBJECTS if n != novel]
-    kernels = {o.name: (runs[o.name].learned.position_bandwidth, runs[o.name].learned.orientation_bandwidth)
-               for o in library}
-    scores = [dict(s) for s in runs[novel].scores]
-    stage = gen_mod._select(cfg, out, novel, library, runs[novel].candidates, scores, runs[novel].visual, kernels,
-                            2, False)
+    stage_iv = _stage_iv(tiny_run, tmp_path, "goblet", selection="rehearsed", selection_trials=12)
+    stage, scores = stage_iv()
     assert (stage["criterion"], stage["library_trials"]) == ("rehearsed", 0)
     assert stage["rehearsal_trials"] == 12 * len(scores)
     for rec in scores:
@@ -303,9 +299,7 @@ def test_rehearsed_selection_simulates_each_candidate_on_the_visual_body_and_cac
         raise AssertionError("a cached selection score was recomputed")
 
     monkeypatch.setattr(gen_mod, "visual_rehearsal", forbidden)
-    again = [dict(s) for s in runs[novel].scores]
-    gen_mod._select(cfg, out, novel, library, runs[novel].candidates, again, runs[novel].visual, kernels, 2, False)
-    assert [r["selection"] for r in again] == [r["selection"] for r in scores]
+    assert [r["selection"] for r in stage_iv()[1]] == [r["selection"] for r in scores]
 
 
 def test_selection_diagnostic_records_every_criterion_and_resumes(tiny_run, tmp_path):
