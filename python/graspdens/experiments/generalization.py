@@ -75,7 +75,8 @@ __all__ = ["DEFAULT_OBJECTS", "DEFAULT_PARTS", "DEFAULT_TRIALS", "DEFAULT_ROUNDS
 DEFAULT_OBJECTS = ("goblet", "mug", "teapot", "wine_glass")
 #: The thesis scores 100 parts per training triple. Stage iv's rehearsal refines one alignment and
 #: runs 100 trials per part (1–8 s), so 40 parts keep the issue's full-count run near 20 minutes on
-#: 2 cores; 20 would miss the teapot's transferable part at seed 0 (candidate 22, docs/generalization.md).
+#: 2 cores; more candidates give a better best one (the teapot's transferable parts are 2 of 40 at
+#: seed 0, docs/generalization.md).
 #: ``--parts 100`` is the thesis' size.
 DEFAULT_PARTS = 40
 #: Trials per exploration, split over ``DEFAULT_ROUNDS`` rounds: round 0 (the trials drawn from
