@@ -48,8 +48,9 @@ import sys
 import time
 import zlib
 from dataclasses import asdict, dataclass, field
+from functools import partial
 from pathlib import Path
-from typing import Mapping, Sequence
+from typing import Callable, Mapping, Sequence
 
 import numpy as np
 
@@ -372,34 +373,24 @@ _COMPONENTS = {"generality": (), "refined": ("refined",), "trials": ("trials",),
                "trials_fit": ("trials", "fit"), "covered": ("fit",), "rehearsed": ("rehearsed",)}
 
 
-class _Simulate:
-    """``simulate(object name, poses) → successes`` for the library trials of stage iv."""
+#: Name under which stage iv simulates the body rebuilt from the novel object's visual model.
+VISUAL_BODY = "visual body"
 
-    def __init__(self, workers: int | None):
-        self.workers, self.sims = workers, {}
+
+class _Simulate:
+    """``simulate(object name, poses) → successes``: trials on the built-in object ``name``, or on
+    the object ``bodies[name]()`` makes (e.g. a body rebuilt from a visual model); each simulator
+    is built on first use and kept."""
+
+    def __init__(self, workers: int | None, bodies: Mapping[str, Callable[[], object]] | None = None):
+        self.workers, self.sims, self.bodies = workers, {}, dict(bodies or {})
 
     def __call__(self, name: str, poses) -> np.ndarray:
         from ..grasp import GraspSimulator
 
         if name not in self.sims:
-            self.sims[name] = GraspSimulator(name)
+            self.sims[name] = GraspSimulator(self.bodies[name]() if name in self.bodies else name)
         return np.array([r.success for r in self.sims[name].trials(poses, workers=self.workers, progress=False)])
-
-
-class _Rehearse:
-    """``rehearse(poses) → successes``: trials on the body rebuilt from the novel object's visual
-    model (:func:`~graspdens.grasp.visual_body.body_from_visual_model`), built on first use."""
-
-    def __init__(self, visual_model: R3S2Density, workers: int | None):
-        self.visual_model, self.workers, self.sim = visual_model, workers, None
-
-    def __call__(self, poses: np.ndarray) -> np.ndarray:
-        from ..grasp import GraspSimulator
-        from ..grasp.visual_body import body_from_visual_model
-
-        if self.sim is None:
-            self.sim = GraspSimulator(body_from_visual_model(self.visual_model))
-        return np.array([r.success for r in self.sim.trials(poses, workers=self.workers, progress=False)])
 
 
 def _selection_key(cfg: GeneralizationConfig, ranking_folder: str, novel_visual: R3S2Density,
@@ -425,7 +416,7 @@ def _selection_key(cfg: GeneralizationConfig, ranking_folder: str, novel_visual:
 
 def _selection_scores(cfg: GeneralizationConfig, folder: Path, novel: str, i: int, part: Part,
                       library: list[LearnedObject], novel_visual: R3S2Density, exec_bw: tuple[float, float],
-                      simulate: _Simulate, rehearse: _Rehearse) -> dict:
+                      simulate: _Simulate) -> dict:
     """The components of part ``i``'s selection scores that ``cfg.selection`` needs, each cached in
     its own file (a rerun, or another criterion using the same component, reads it back)."""
     sel_seed = _derived(cfg.seed, _key(novel), 8, i)
@@ -465,8 +456,8 @@ def _selection_scores(cfg: GeneralizationConfig, folder: Path, novel: str, i: in
             if al is None:
                 rec = {"rehearsal": {"trials": 0, "successes": 0}}
             else:
-                r = visual_rehearsal(al, novel_visual, rehearse, bandwidths=exec_bw, n_trials=cfg.selection_trials,
-                                     c=cfg.c, seed=align_seed, settle_seed=_derived(cfg.seed, _key(novel), 6),
+                r = visual_rehearsal(al, novel_visual, partial(simulate, VISUAL_BODY), bandwidths=exec_bw,
+                                     n_trials=cfg.selection_trials, c=cfg.c, seed=align_seed, settle_seed=_derived(cfg.seed, _key(novel), 6),
                                      draw_seed=_derived(cfg.seed, _key(novel), 9, i), n=cfg.density_particles,
                                      refined=refined)
                 rec = {"rehearsal": {"trials": r.trials, "successes": r.successes}}
@@ -493,10 +484,12 @@ def _select(cfg: GeneralizationConfig, root: Path, novel: str, library: list[Lea
         return {"criterion": "generality", "library_trials": 0, "seconds": 0.0}
     ranking_folder = f"parts-{_ranking_key(cfg, novel, library)}"
     folder = root / novel / f"selection-{_selection_key(cfg, ranking_folder, novel_visual, exec_kernels)}"
-    simulate, rehearse = _Simulate(workers), _Rehearse(novel_visual, workers)
+    from ..grasp.visual_body import body_from_visual_model
+
+    simulate = _Simulate(workers, {VISUAL_BODY: lambda: body_from_visual_model(novel_visual)})
     for i, (part, rec) in enumerate(zip(parts, scores)):
         rec["selection"] = _selection_scores(cfg, folder, novel, i, part, library, novel_visual,
-                                             exec_kernels[part.source], simulate, rehearse)
+                                             exec_kernels[part.source], simulate)
         _say(progress, f"{novel}: part {i + 1}/{len(parts)} ({part.source}) {cfg.selection} = "
                        f"{selection_value(rec, cfg.selection):.3f}")
     trials = sum(o["trials"] for r in scores for o in r["selection"].get("library_trials", {}).values())

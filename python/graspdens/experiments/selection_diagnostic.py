@@ -26,9 +26,9 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 import time
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -37,33 +37,14 @@ from ..density import load_density
 from ..grasp.visual_body import body_from_visual_model
 from ..learning.generality import Estimate
 from ..learning.parts import LearnedObject, candidate_parts
-from ..learning.selection import (FIT_MIN_POINTS, executed_transfer, library_alignments, library_trials,
-                                  refined_alignment_of, refined_generality, visual_fit)
-from .generalization import GeneralizationConfig, _derived, _key, _visual_model, execution_kernels
+from ..learning.selection import (executed_transfer, library_alignments, library_trials, refined_alignment_of,
+                                  refined_generality, selection_value, visual_fit)
+from .generalization import VISUAL_BODY, GeneralizationConfig, _derived, _key, _Simulate, _visual_model, execution_kernels
 
 __all__ = ["CRITERIA", "correlations", "diagnose", "main"]
 
 #: Columns of a diagnostic line that are criteria (larger should predict larger ``true``).
 CRITERIA = ("generality", "refined", "trials", "fit", "trials_fit", "covered", "rehearsed", "own")
-
-
-class _Simulators:
-    """``simulate(name, poses) → successes`` on the built-in object ``name``, or on
-    ``objects[name]`` (a :class:`~graspdens.grasp.GraspObject`) when given."""
-
-    def __init__(self, workers: int, objects: dict | None = None):
-        from ..grasp import GraspSimulator
-
-        self._make = GraspSimulator
-        self._sims: dict = {}
-        self._objects = objects or {}
-        self.workers = workers
-
-    def __call__(self, name: str, poses) -> np.ndarray:
-        if name not in self._sims:
-            self._sims[name] = self._make(self._objects.get(name, name))
-        res = self._sims[name].trials(np.asarray(poses), workers=self.workers, progress=False)
-        return np.array([r.success for r in res], dtype=bool)
 
 
 def diagnose(run_dir: str | Path, out: str | Path, *, trials: int = 150, library_trials_n: int = 100,
@@ -85,8 +66,8 @@ def diagnose(run_dir: str | Path, out: str | Path, *, trials: int = 150, library
     done = set()
     if out.exists():
         done = {(d["novel"], d["index"]) for d in map(json.loads, out.read_text().splitlines()) if d}
-    simulate = _Simulators(workers)
-    bodies = _Simulators(workers, {n: body_from_visual_model(visual[n]) for n in names})
+    simulate = _Simulate(workers)
+    bodies = {n: _Simulate(workers, {VISUAL_BODY: partial(body_from_visual_model, visual[n])}) for n in names}
     for novel in objects or names:
         library = [lib_all[n] for n in names if n != novel]
         parts = candidate_parts(library, int(cfg["parts"]), seed=_derived(seed, _key(novel)))
@@ -109,10 +90,10 @@ def diagnose(run_dir: str | Path, out: str | Path, *, trials: int = 150, library
             true = simulate(novel, h.sample(trials, seed=_derived(seed, _key(novel), 9, i)))
             # The experiment rehearses the draws of stream 9, the ones `true` runs on the object; a
             # fresh stream here keeps the two estimates' sampling errors independent.
-            rehearsed = bodies(novel, h.sample(trials, seed=_derived(seed, _key(novel), 10, i)))
+            rehearsed = bodies[novel](VISUAL_BODY, h.sample(trials, seed=_derived(seed, _key(novel), 10, i)))
             fit = visual_fit(al, visual[novel])
-            n_visual = len(part.visual)
-            covered = fit.coverage * math.sqrt(n_visual) if n_visual >= FIT_MIN_POINTS else 0.0
+            covered = selection_value({"visual_particles": len(part.visual), "selection": {"fit": {"coverage": fit.coverage}}},
+                                      "covered")
             sel_seed = _derived(seed, _key(novel), 8, i)
             # The library criteria align the part on every library object (2 refined alignments, most
             # of a candidate's time); refined=False and library_trials_n=0 skip them (they read nan).
