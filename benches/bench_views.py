@@ -48,6 +48,7 @@ from pose_metrics import evaluate  # noqa: E402
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
 SYMMETRIC = {"goblet", "wine_glass"}  # surfaces of revolution (the mug has a handle)
 OBJECTS = ("bunny", "mug", "teapot", "goblet", "wine_glass")
+TURN_STEP_DEG = 0.25  # grid of the free turns each view leaves (evaluate.turn_ambiguity)
 
 
 def load_mesh(name: str):
@@ -63,15 +64,12 @@ def _mesh_points(pose_cam, pts):
     return transform_points(pose_cam, pts)
 
 
-def views_case(name: str, n_views: int, n_scenes: int, seed: int, registration: str = "global") -> dict:
-    mesh = load_mesh(name)
-    diameter = visual.cloud_diameter(mesh.vertices)
-    voxel = visual.default_voxel(diameter)
-    views = mesh_views(mesh, n_views, seed=seed)
+def pose_errors(result, views, turns, voxel) -> dict:
+    """Per fused view: raw rotation (°) and sensor-origin (voxel) errors, the ADI of its points
+    (voxel), and both errors up to the turns the views leave free."""
+    from scipy.spatial import cKDTree
+
     truth = relative_poses(views)
-    t0 = time.perf_counter()
-    result = visual.learn_model([v.points for v in views], voxel=voxel, seed=seed, registration=registration)
-    seconds = time.perf_counter() - t0
     fused_ok = np.flatnonzero(~np.isnan(result.poses[:, 0]))
     rot = np.degrees(rotation_distance(result.poses[fused_ok, 3:], truth[fused_ok, 3:]))
     trans = np.linalg.norm(result.poses[fused_ok, :3] - truth[fused_ok, :3], axis=1) / voxel
@@ -81,18 +79,36 @@ def views_case(name: str, n_views: int, n_scenes: int, seed: int, registration: 
         pts = views[i].points[:: max(1, len(views[i].points) // 2000)]
         est = transform_points(compose_poses(views[0].camera_pose, result.poses[i]), pts)
         true = transform_points(views[i].camera_pose, pts)
-        from scipy.spatial import cKDTree
-
         adi.append(float(cKDTree(true).query(est)[0].mean() / voxel))
-    # The same errors up to the turns about the axis each view leaves free (a mug view that sees
-    # none of its handle): what the data determine, beside the raw error above.
-    turns = [turn_ambiguity(mesh, transform_points(v.camera_pose, v.points[:: max(1, len(v.points) // 1500)]),
-                            tolerance=0.03 * voxel, clip=voxel, seed=seed) for v in views]
     up_to = [relative_pose_error_up_to_turns(result.poses[i], views[i].camera_pose, views[0].camera_pose,
-                                             turns[i], turns[0]) for i in fused_ok]
+                                             turns[i], turns[0], step_deg=TURN_STEP_DEG) for i in fused_ok]
+    return {"rot_err_deg": rot.tolist(), "trans_err_voxels": trans.tolist(), "adi_voxels": adi,
+            "rot_err_up_to_turns_deg": [float(np.degrees(u[0])) for u in up_to],
+            "trans_err_up_to_turns_voxels": [u[1] / voxel for u in up_to]}
+
+
+def model_surface_error(mesh, result, cam0, voxel) -> float:
+    """Mean distance (voxels) of the fused model's particles to the mesh."""
+    return float(surface_distances(mesh, _mesh_points(cam0, result.model.particles[:, :3])).mean() / voxel)
+
+
+def views_case(name: str, n_views: int, n_scenes: int, seed: int, registration: str = "global",
+               refinement: str = "simultaneous", baseline: str | None = None) -> dict:
+    mesh = load_mesh(name)
+    diameter = visual.cloud_diameter(mesh.vertices)
+    voxel = visual.default_voxel(diameter)
+    views = mesh_views(mesh, n_views, seed=seed)
+    t0 = time.perf_counter()
+    result = visual.learn_model([v.points for v in views], voxel=voxel, seed=seed, registration=registration,
+                                refinement=refinement)
+    seconds = time.perf_counter() - t0
+    # The same errors up to the turns about the axis each view leaves free (a mug view that sees
+    # none of its handle): what the data determine, beside the raw error.
+    turns = [turn_ambiguity(mesh, transform_points(v.camera_pose, v.points[:: max(1, len(v.points) // 1500)]),
+                            tolerance=0.03 * voxel, clip=voxel, step_deg=TURN_STEP_DEG, seed=seed) for v in views]
     cam0 = views[0].camera_pose
     model_mesh = _mesh_points(cam0, result.model.particles[:, :3])
-    err = float(surface_distances(mesh, model_mesh).mean() / voxel)
+    err = model_surface_error(mesh, result, cam0, voxel)
     # The floor: the same views fused at their true poses.
     true_pts = np.vstack([transform_points(v.camera_pose, v.points) for v in views])
     true_nrm = np.vstack([visual.estimate_normals(v.points, viewpoint=np.zeros(3)) @ matrix_from_pose(v.camera_pose)[:3, :3].T
@@ -102,14 +118,18 @@ def views_case(name: str, n_views: int, n_scenes: int, seed: int, registration: 
     seen = visible_samples(mesh, [v.camera_pose for v in views], count=20000, seed=seed)
     cov = coverage(seen, model_mesh, voxel)
     record = {"object": name, "views": n_views, "fused": len(result.order), "rejected": result.rejected,
-              "voxel": voxel, "seconds": seconds, "rot_err_deg": rot.tolist(), "trans_err_voxels": trans.tolist(),
-              "adi_voxels": adi,
-              "rot_err_up_to_turns_deg": [float(np.degrees(u[0])) for u in up_to],
-              "trans_err_up_to_turns_voxels": [u[1] / voxel for u in up_to],
-              "free_turn_deg": [0.25 * len(t) for t in turns],  # the grid's step is 0.25°
+              "voxel": voxel, "seconds": seconds, **pose_errors(result, views, turns, voxel),
+              "free_turn_deg": [TURN_STEP_DEG * len(t) for t in turns],
               "surface_error_voxels": err, "surface_error_true_poses_voxels": floor,
               "coverage": cov, "model_particles": len(result.model), "registration": registration,
-              "stage_seconds": result.info.get("seconds", {})}
+              "refinement": refinement, "stage_seconds": result.info.get("seconds", {})}
+    if baseline is not None:
+        # The same views, registration and seed (so the same poses before the final refinement),
+        # refined the baseline's way.
+        other = visual.learn_model([v.points for v in views], voxel=voxel, seed=seed, registration=registration,
+                                   refinement=baseline)
+        record["baseline"] = {"refinement": baseline, **pose_errors(other, views, turns, voxel),
+                              "surface_error_voxels": model_surface_error(mesh, other, cam0, voxel)}
     if n_scenes:
         record.update(pose_benchmark(name, mesh, result, cam0, voxel, diameter, n_scenes, seed))
     return record
@@ -157,6 +177,13 @@ def print_views(records) -> None:
               f"{max(r['adi_voxels']):>11.3f} {r['surface_error_voxels']:>8.3f} "
               f"{r['surface_error_true_poses_voxels']:>7.3f} {r['coverage']:>6.3f} "
               f"{'-' if pf is None else f'{pf:.2f}':>10} {'-' if pm is None else f'{pm:.2f}':>9} {r['seconds']:>5.1f}")
+        b = r.get("baseline")
+        if b:
+            print(f"{'  baseline':<11} {b['refinement']:<14} up to turns "
+                  f"{max(b['rot_err_up_to_turns_deg']):.2f}°/{max(b['trans_err_up_to_turns_voxels']):.2f} vox, "
+                  f"surface {b['surface_error_voxels']:.3f} against {r['refinement']} "
+                  f"{max(r['rot_err_up_to_turns_deg']):.2f}°/{max(r['trans_err_up_to_turns_voxels']):.2f} vox, "
+                  f"{r['surface_error_voxels']:.3f}")
 
 
 def stereo_targets() -> dict:
@@ -233,6 +260,10 @@ def main(argv=None) -> int:
     ap.add_argument("--views", type=int, default=8)
     ap.add_argument("--registration", choices=("global", "incremental"), default="global",
                     help="learn_model's registration of the views (default: global)")
+    ap.add_argument("--refinement", choices=("simultaneous", "leave-one-out", "none"), default="simultaneous",
+                    help="learn_model's final refinement (default: simultaneous)")
+    ap.add_argument("--baseline", choices=("simultaneous", "leave-one-out", "none"),
+                    help="fuse the views a second time with this refinement and report its pose errors beside")
     ap.add_argument("--scenes", type=int, default=10, help="pose-benchmark scenes per object (0: none)")
     ap.add_argument("--stereo", type=int, default=10, help="stereo scenes (0: none)")
     ap.add_argument("--seed", type=int, default=0)
@@ -240,7 +271,8 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     records = []
     for name in args.objects:
-        records.append(views_case(name, args.views, args.scenes, args.seed, args.registration))
+        records.append(views_case(name, args.views, args.scenes, args.seed, args.registration,
+                                  args.refinement, args.baseline))
         print_views(records[-1:])
     print()
     print_views(records)

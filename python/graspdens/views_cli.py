@@ -29,6 +29,10 @@ def add_parser(subparsers) -> None:
                    help="global: verified hypotheses for every pair of views, then a consensus "
                         "(default; robust on near-symmetric objects); incremental: one view at a "
                         "time against the model grown so far (faster)")
+    p.add_argument("--refinement", choices=("simultaneous", "leave-one-out", "none"), default="simultaneous",
+                   help="final refinement of the fused poses: simultaneous: one energy over every pair "
+                        "of views, all poses at once (default); leave-one-out: each view in turn "
+                        "against the others")
     p.add_argument("--no-colour", action="store_true", help="ignore the files' colours")
     p.set_defaults(func=run)
 
@@ -41,7 +45,7 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--voxel must be > 0 metres, got {args.voxel}")
     clouds = [io.read_point_cloud(path, units=args.units) for path in args.views]
     result = visual.learn_model(clouds, voxel=args.voxel, seed=args.seed, registration=args.registration,
-                                appearance=False if args.no_colour else None)
+                                refinement=args.refinement, appearance=False if args.no_colour else None)
     path = result.model.save(args.out)
     print(f"{len(result.order)} of {len(clouds)} views fused, voxel {result.voxel * 1e3:.2f} mm, "
           f"{len(result.model)} particles → {path}")

@@ -117,7 +117,8 @@ def turn_ambiguity(mesh, points, tolerance: float, *, clip: float | None = None,
     return angles[ms <= ms[0] + tolerance ** 2]
 
 
-def relative_pose_error_up_to_turns(estimate, view_pose, first_pose, view_turns, first_turns):
+def relative_pose_error_up_to_turns(estimate, view_pose, first_pose, view_turns, first_turns, *,
+                                    step_deg: float | None = None):
     """Error of an estimated relative pose ``estimate`` (view → first view, ``(7,)``) up to the
     turns each view leaves free.
 
@@ -126,13 +127,35 @@ def relative_pose_error_up_to_turns(estimate, view_pose, first_pose, view_turns,
     first view turned by α make ``inv(T_α ∘ first) ∘ (T_β ∘ view) = inv(first) ∘ T_{β−α} ∘ view``
     an equally valid truth; the error is the smallest rotation distance (radians) of ``estimate``
     to one of those, with the sensor origin's distance (metres) at that turn. Returns
-    ``(rotation, translation, turn)`` with ``turn`` = β − α in radians (0 when the views fix it)."""
+    ``(rotation, translation, turn)`` with ``turn`` = β − α in radians (0 when the views fix it).
+
+    ``step_deg``: the grid step of the turn sets. The sets sample intervals of free turns, so
+    each grid turn stands for the ``step_deg`` wide interval around it; given the step, the best
+    turn difference is refined continuously within half a step of the best grid difference
+    (otherwise the grid alone leaves up to ``step_deg / 2`` of rotation error, which at a sensor
+    0.6 m away is 1.3 mm for a 0.25° grid)."""
     diffs = np.unique(np.round(np.subtract.outer(np.asarray(view_turns), np.asarray(first_turns)).ravel()
                                % (2 * np.pi), 12))
     inv_first = invert_pose(first_pose)
-    truths = np.array([compose_poses(inv_first, compose_poses(_turn(d), view_pose)) for d in diffs])
     est = np.asarray(estimate, dtype=np.float64)
+
+    def truth(d):
+        return compose_poses(inv_first, compose_poses(_turn(d), view_pose))
+
+    truths = np.array([truth(d) for d in diffs])
     rot = rotation_distance(np.broadcast_to(est[3:], truths[:, 3:].shape), truths[:, 3:])
     best = int(np.argmin(rot))
-    turn = float((diffs[best] + np.pi) % (2 * np.pi) - np.pi)
-    return float(rot[best]), float(np.linalg.norm(est[:3] - truths[best, :3])), turn
+    turn, best_rot, best_truth = float(diffs[best]), float(rot[best]), truths[best]
+    if step_deg is not None:
+        if not (np.isfinite(step_deg) and step_deg > 0):
+            raise ValueError(f"relative_pose_error_up_to_turns: step_deg must be a positive number of degrees, "
+                             f"got {step_deg!r}")
+        from scipy.optimize import minimize_scalar
+
+        half = np.radians(step_deg) / 2
+        found = minimize_scalar(lambda d: float(rotation_distance(est[3:], truth(d)[3:])),
+                                bounds=(turn - half, turn + half), method="bounded", options={"xatol": 1e-9})
+        if found.fun < best_rot:
+            turn, best_rot, best_truth = float(found.x), float(found.fun), truth(found.x)
+    turn = float((turn + np.pi) % (2 * np.pi) - np.pi)
+    return best_rot, float(np.linalg.norm(est[:3] - best_truth[:3])), turn

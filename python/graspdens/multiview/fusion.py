@@ -32,8 +32,8 @@ view is
 sensor — which for a view from outside an object is outwards — are added to the model cloud;
 the model is the voxel merge of all fused points (cell centroid, axial mean normal signed like
 the sum of the outward normals, :func:`graspdens.visual.voxel_downsample`). After all views are
-in, ``refine_rounds`` rounds re-align every fused view but the first by ICP against the union
-of the others, and the model is rebuilt.
+in, their poses are refined together (:mod:`.simultaneous`: one point-to-plane energy over every
+pair of views, the first view fixed), and the model is rebuilt.
 """
 from __future__ import annotations
 
@@ -50,8 +50,9 @@ from .assembly import assemble
 from .icp import icp_point_to_plane
 from .measures import View, free_space, moved, overlap_rms, prepare_views
 from .pairwise import pair_hypotheses
+from .simultaneous import register_simultaneously
 
-__all__ = ["LearnedModel", "ViewFit", "learn_model", "REGISTRATIONS"]
+__all__ = ["LearnedModel", "ViewFit", "learn_model", "REFINEMENTS", "REGISTRATIONS"]
 
 #: Defaults of the fit test (see ``docs/views.md`` for the measurements behind them).
 MIN_OVERLAP = 0.3
@@ -59,6 +60,8 @@ MAX_RMS_VOXELS = 0.35
 MAX_FREE_SPACE = 0.05
 #: How the views' poses are found: all pairs then a global choice, or one view at a time.
 REGISTRATIONS = ("global", "incremental")
+#: How the fused poses are refined together at the end.
+REFINEMENTS = ("simultaneous", "leave-one-out", "none")
 
 
 @dataclass(frozen=True)
@@ -241,7 +244,8 @@ def _reason(overlap, rms, free, limits) -> str:
 def learn_model(views, *, voxel: float | None = None, viewpoints=None, seed: int = 0,
                 min_overlap: float = MIN_OVERLAP, max_rms: float | None = None,
                 max_free_space: float = MAX_FREE_SPACE, refine_rounds: int = 2, candidates: int = 8,
-                registration: str = "global", turns: int = 24, k: int = 16, appearance=None,
+                registration: str = "global", refinement: str = "simultaneous", turns: int = 24,
+                k: int = 16, appearance=None,
                 **pose_settings) -> LearnedModel:
     """Fuse partial views of one object, relative poses unknown, into one surface model.
 
@@ -254,7 +258,8 @@ def learn_model(views, *, voxel: float | None = None, viewpoints=None, seed: int
         seed: seeds the pose searches (results are deterministic for a seed).
         min_overlap, max_rms, max_free_space: the fit test (module docstring); ``max_rms``
             defaults to ``0.35 · voxel``.
-        refine_rounds: final leave-one-out ICP rounds over all fused views.
+        refine_rounds: rounds of the leave-one-out refinement (``refinement="leave-one-out"``);
+            0 turns the final refinement off, whatever ``refinement`` says.
         candidates: pose-search candidates screened by ICP per alignment with the grown model
             (the better half is polished and tested, best first).
         registration: ``"global"`` (default) — verified hypotheses for every view pair, then a
@@ -262,6 +267,11 @@ def learn_model(views, *, voxel: float | None = None, viewpoints=None, seed: int
             cannot join are then tried incrementally; ``"incremental"`` — one view at a time
             against the model grown so far (faster: one pose search per attempt instead of one
             per pair, but wrong on near-symmetric bodies, ``docs/views.md``).
+        refinement: the final refinement of all fused poses together: ``"simultaneous"``
+            (default) — one point-to-plane energy over every pair of views, solved for all poses
+            at once (:mod:`.simultaneous`); ``"leave-one-out"`` — each view in turn by ICP against
+            the union of the others, ``refine_rounds`` times (the earlier method; it lets the
+            views drift, ``docs/views.md``); ``"none"``.
         turns: steps of the turns about the pair's axis of revolution probed per pair (global
             registration; 0: pose-search candidates only).
         appearance: ``None`` — the views' colours when every fused view has them; ``False`` —
@@ -282,6 +292,8 @@ def learn_model(views, *, voxel: float | None = None, viewpoints=None, seed: int
             raise ValueError(f"{name} must be an int in [{lo}, {hi}], got {val!r}")
     if registration not in REGISTRATIONS:
         raise ValueError(f"registration must be one of {REGISTRATIONS}, got {registration!r}")
+    if refinement not in REFINEMENTS:
+        raise ValueError(f"refinement must be one of {REFINEMENTS}, got {refinement!r}")
     if appearance is not None and appearance is not False:
         raise ValueError("appearance must be None (use the views' colours) or False")
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
@@ -328,17 +340,23 @@ def learn_model(views, *, voxel: float | None = None, viewpoints=None, seed: int
                                    _reason(overlap, rms, free, limits))
 
     t1 = time.perf_counter()
-    for _ in range(refine_rounds if len(fused.members) > 1 else 0):
-        for view in fused.members[1:]:
-            fine, fine_n, tree = fused.target(exclude=view)
-            view.pose = icp_point_to_plane(view.fine, view.fine_normals, fine, fine_n, view.pose,
-                                           max_distance=0.5 * voxel, tree=tree).matrix
-    if refine_rounds and len(fused.members) > 1:
+    refined = None
+    if refine_rounds and refinement != "none" and len(fused.members) > 1:
+        if refinement == "simultaneous":
+            refined = register_simultaneously(fused.members, voxel)
+        else:
+            for _ in range(refine_rounds):
+                for view in fused.members[1:]:
+                    fine, fine_n, tree = fused.target(exclude=view)
+                    view.pose = icp_point_to_plane(view.fine, view.fine_normals, fine, fine_n, view.pose,
+                                                   max_distance=0.5 * voxel, tree=tree).matrix
+        # The fits at the final poses (free space too: the refinement may have moved a view).
         for view in fused.members[1:]:
             fine, fine_n, tree = fused.target(exclude=view)
             overlap, rms = overlap_rms(view, view.pose, tree, fine, fine_n, voxel)
             old = fits[view.index]
-            fits[view.index] = ViewFit(view.index, True, overlap, rms, old.free_space, old.attempts)
+            fits[view.index] = ViewFit(view.index, True, overlap, rms, _conflict(view, view.pose, fused, fine),
+                                       old.attempts)
     seconds["refine"] = time.perf_counter() - t1
 
     pts, nrm = fused.cloud()
@@ -350,8 +368,10 @@ def learn_model(views, *, voxel: float | None = None, viewpoints=None, seed: int
     for v in fused.members:
         poses[v.index] = pose_from_matrix(v.pose)
     info = {"min_overlap": min_overlap, "max_rms": rms_limit, "max_free_space": max_free_space,
-            "refine_rounds": refine_rounds, "seed": seed, "registration": registration, "turns": turns,
-            "seconds": seconds}
+            "refine_rounds": refine_rounds, "refinement": refinement, "seed": seed,
+            "registration": registration, "turns": turns, "seconds": seconds}
+    if refined is not None:
+        info["simultaneous"] = refined
     if hyps is not None:
         info["pair_hypotheses"] = hyps
         info["assembly"] = trace
