@@ -6,8 +6,9 @@ intrinsics, 1 mm range noise, 0.5–0.8 m) from random directions on the sphere 
 Reported per object:
 
 * view pose errors (rotation °, translation of the sensor origin in voxels) against the truth,
-  and for surfaces of revolution (goblet, wine glass, where a turn about the axis is invisible)
-  the ADI of each view's points (mean closest-point distance, voxels) instead;
+  the ADI of each view's points (mean closest-point distance, voxels; blind to a turn about a
+  symmetry axis), and the rotation, sensor-origin and largest point errors up to the turns
+  about the axis each view leaves free (a view of a goblet or of a mug without its handle);
 * mean surface error: distance of the fused model's particles to the mesh (voxels), beside the
   same fusion at the true poses (the floor set by noise and voxel averaging);
 * coverage: fraction of the mesh surface some view sees that lies within 1 voxel of the model;
@@ -37,8 +38,8 @@ import trimesh
 
 from graspdens import visual
 from graspdens.conventions import compose_poses, invert_pose, matrix_from_pose, rotation_distance, transform_points
-from graspdens.multiview.evaluate import (coverage, relative_pose_error_up_to_turns, surface_distances,
-                                         turn_ambiguity, visible_samples)
+from graspdens.multiview.evaluate import (coverage, displacement_at_turn, relative_pose_error_up_to_turns,
+                                         surface_distances, turn_ambiguity, visible_samples)
 from graspdens.multiview.synthetic import mesh_views, relative_poses
 from graspdens.pose import estimate_pose
 
@@ -82,9 +83,13 @@ def pose_errors(result, views, turns, voxel) -> dict:
         adi.append(float(cKDTree(true).query(est)[0].mean() / voxel))
     up_to = [relative_pose_error_up_to_turns(result.poses[i], views[i].camera_pose, views[0].camera_pose,
                                              turns[i], turns[0], step_deg=TURN_STEP_DEG) for i in fused_ok]
+    # Where the data are: the largest motion of the view's own points at that turn.
+    at_points = [displacement_at_turn(result.poses[i], views[i].camera_pose, views[0].camera_pose, u[2],
+                                      views[i].points) / voxel for i, u in zip(fused_ok, up_to)]
     return {"rot_err_deg": rot.tolist(), "trans_err_voxels": trans.tolist(), "adi_voxels": adi,
             "rot_err_up_to_turns_deg": [float(np.degrees(u[0])) for u in up_to],
-            "trans_err_up_to_turns_voxels": [u[1] / voxel for u in up_to]}
+            "trans_err_up_to_turns_voxels": [u[1] / voxel for u in up_to],
+            "points_err_up_to_turns_voxels": at_points}
 
 
 def model_surface_error(mesh, result, cam0, voxel) -> float:
@@ -166,23 +171,25 @@ def pose_benchmark(name, mesh, result, cam0, voxel, diameter, n_scenes, seed) ->
 
 
 def print_views(records) -> None:
-    print(f"{'object':<11} {'fused':>5} {'max rot°':>8} {'max t vox':>9} {'up to turns °/vox':>17} {'max ADI vox':>11} "
+    print(f"{'object':<11} {'fused':>5} {'max rot°':>8} {'max t vox':>9} {'up to turns °/vox/pts vox':>25} {'max ADI vox':>11} "
           f"{'surf err':>8} {'(true)':>7} {'cover':>6} {'pose fused':>10} {'pose mesh':>9} {'s':>5}")
     for r in records:
         pf = r.get("pose_success_fused")
         pm = r.get("pose_success_mesh")
         print(f"{r['object']:<11} {r['fused']:>2}/{r['views']:<2} {max(r['rot_err_deg']):>8.2f} "
               f"{max(r['trans_err_voxels']):>9.2f} "
-              f"{max(r['rot_err_up_to_turns_deg']):>8.2f}/{max(r['trans_err_up_to_turns_voxels']):<8.2f} "
+              f"{max(r['rot_err_up_to_turns_deg']):>8.2f}/{max(r['trans_err_up_to_turns_voxels']):.2f}/"
+              f"{max(r['points_err_up_to_turns_voxels']):<11.2f} "
               f"{max(r['adi_voxels']):>11.3f} {r['surface_error_voxels']:>8.3f} "
               f"{r['surface_error_true_poses_voxels']:>7.3f} {r['coverage']:>6.3f} "
               f"{'-' if pf is None else f'{pf:.2f}':>10} {'-' if pm is None else f'{pm:.2f}':>9} {r['seconds']:>5.1f}")
         b = r.get("baseline")
         if b:
             print(f"{'  baseline':<11} {b['refinement']:<14} up to turns "
-                  f"{max(b['rot_err_up_to_turns_deg']):.2f}°/{max(b['trans_err_up_to_turns_voxels']):.2f} vox, "
-                  f"surface {b['surface_error_voxels']:.3f} against {r['refinement']} "
-                  f"{max(r['rot_err_up_to_turns_deg']):.2f}°/{max(r['trans_err_up_to_turns_voxels']):.2f} vox, "
+                  f"{max(b['rot_err_up_to_turns_deg']):.2f}°/{max(b['trans_err_up_to_turns_voxels']):.2f}/"
+                  f"{max(b['points_err_up_to_turns_voxels']):.2f} vox, surface {b['surface_error_voxels']:.3f} "
+                  f"against {r['refinement']} {max(r['rot_err_up_to_turns_deg']):.2f}°/"
+                  f"{max(r['trans_err_up_to_turns_voxels']):.2f}/{max(r['points_err_up_to_turns_voxels']):.2f} vox, "
                   f"{r['surface_error_voxels']:.3f}")
 
 

@@ -25,8 +25,8 @@ from .._mesh_geometry import sample_surface
 from .._raycast import RayCaster
 from ..conventions import compose_poses, invert_pose, matrix_from_pose, rotation_distance
 
-__all__ = ["coverage", "relative_pose_error_up_to_turns", "surface_distances", "turn_ambiguity",
-           "visible_samples"]
+__all__ = ["coverage", "displacement_at_turn", "relative_pose_error_up_to_turns", "surface_distances",
+           "turn_ambiguity", "visible_samples"]
 
 
 def surface_distances(mesh, points, *, samples: int = 400_000, candidates: int = 8,
@@ -159,3 +159,19 @@ def relative_pose_error_up_to_turns(estimate, view_pose, first_pose, view_turns,
             turn, best_rot, best_truth = float(found.x), float(found.fun), truth(found.x)
     turn = float((turn + np.pi) % (2 * np.pi) - np.pi)
     return best_rot, float(np.linalg.norm(est[:3] - best_truth[:3])), turn
+
+
+def displacement_at_turn(estimate, view_pose, first_pose, turn, points) -> float:
+    """Largest distance (metres) between the view's ``points`` ``(n, 3)`` (its own frame) placed
+    by ``estimate`` (view → first view) and by the truth at ``turn`` (radians, e.g. the third
+    value of :func:`relative_pose_error_up_to_turns`): the pose error where the data are. A
+    rotation error ε moves the sensor origin, 0.5–0.8 m away, by ε × that distance but the
+    view's own points only by ε × their distance from the rotation's axis, a few centimetres."""
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if not len(pts):
+        raise ValueError("displacement_at_turn: points is empty")
+    truth = compose_poses(invert_pose(first_pose), compose_poses(_turn(turn), view_pose))
+    est_m, true_m = matrix_from_pose(np.asarray(estimate, dtype=np.float64)), matrix_from_pose(truth)
+    moved_est = pts @ est_m[:3, :3].T + est_m[:3, 3]
+    moved_true = pts @ true_m[:3, :3].T + true_m[:3, 3]
+    return float(np.linalg.norm(moved_est - moved_true, axis=1).max())

@@ -95,10 +95,11 @@ def register_simultaneously(views: list[View], voxel: float, *, distances=(1.0, 
     fixed) by minimising the simultaneous point-to-plane energy (module docstring) on the
     views' half-voxel grids, in passes with pairs within each of ``distances`` (voxels), at most
     ``iterations`` Gauss–Newton steps per pass, until no point moves by more than ``tolerance``
-    metres. Noise-free views converge in about five steps; on noisy ones the pairs then switch
-    back and forth and the weakly constrained directions wander within the noise (eight Kinect
-    views of the wine glass: the largest tilt error varied 0.16–0.25° between 10 and 200 steps
-    per pass, with no trend), so more steps buy nothing. ``anchor``: the weight of
+    metres. Noise-free views converge in about five steps; on noisy ones the pairs keep
+    switching and the steps never quite stop, but more of them change nothing consistently
+    (eight Kinect views, seeds 1–2 of the wine glass and the goblet: the largest sensor-origin
+    error 0.62 / 1.42 / 0.51 / 0.59 voxel after 10 steps per pass, 0.57 / 1.42 / 0.62 / 0.42
+    after 100), so 10 it is. ``anchor``: the weight of
     the pull towards the starting poses, as a fraction of the stiffest direction's curvature
     (:func:`_anchored_step`). Sets ``view.pose``; returns ``{"iterations": [...per pass],
     "rms": metres}`` (``rms``: the point-to-plane RMS of the last step's pairs)."""
@@ -108,7 +109,9 @@ def register_simultaneously(views: list[View], voxel: float, *, distances=(1.0, 
         return {"iterations": [], "rms": 0.0}
     min_cos = float(np.cos(max_angle))
     centre = np.mean([v.fine.mean(axis=0) @ p[:3, :3].T + p[:3, 3] for v, p in zip(views, poses)], axis=0)
-    radius = max(float(np.abs(v.fine @ p[:3, :3].T + p[:3, 3] - centre).max()) for v, p in zip(views, poses))
+    # The clouds' radius about the centre: the lever that turns a rotation into point motion.
+    radius = max(float(np.linalg.norm(v.fine @ p[:3, :3].T + p[:3, 3] - centre, axis=1).max())
+                 for v, p in zip(views, poses))
     start = [p.copy() for p in poses]
     used, rms = [], float("nan")
     for dmax in distances:
