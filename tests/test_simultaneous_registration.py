@@ -9,7 +9,7 @@ import trimesh
 from graspdens.conventions import (compose_poses, matrix_from_pose, pose_from_matrix, quat_from_axis_angle,
                                    rotation_distance)
 from graspdens.multiview import learn_model
-from graspdens.multiview.evaluate import relative_pose_error_up_to_turns
+from graspdens.multiview.evaluate import displacement_at_turn, relative_pose_error_up_to_turns
 from graspdens.multiview.measures import View
 from graspdens.multiview.simultaneous import register_simultaneously
 
@@ -119,3 +119,29 @@ def test_error_up_to_turns_is_continuous_within_the_grid_step():
     assert np.degrees(turn) == pytest.approx(0.1, abs=1e-4)
     with pytest.raises(ValueError, match="step_deg"):
         relative_pose_error_up_to_turns(estimate, view, first, grid, grid, step_deg=0.0)
+
+
+def test_displacement_at_turn_is_the_motion_of_the_views_own_points():
+    """An estimate off by a rotation ε about an axis through the view's points moves them by at
+    most 2 sin(ε/2) × their largest distance from that axis (here ≈ 0.1 m), and the sensor
+    origin by 2 sin(ε/2) × its own distance (0.6 m)."""
+    from graspdens.conventions import invert_pose
+
+    rng = np.random.default_rng(4)
+    first = np.array([0.1, -0.6, 0.1, *quat_from_axis_angle([1.0, 0, 0], np.radians(80))])
+    view = np.array([0.5, 0.3, 0.2, *quat_from_axis_angle([0.2, 0.9, 0.1], np.radians(120))])
+    points = rng.normal(size=(500, 3)) * 0.03 + [0.0, 0.0, 0.6]           # 0.6 m in front of the sensor
+    centre = points.mean(axis=0)
+    eps = np.radians(0.3)
+    about_centre = compose_poses(np.array([*centre, 1, 0, 0, 0]),
+                                 compose_poses(np.array([0, 0, 0, *quat_from_axis_angle([0, 1.0, 0], eps)]),
+                                               np.array([*(-centre), 1, 0, 0, 0])))
+    truth = compose_poses(invert_pose(first), view)
+    estimate = compose_poses(truth, about_centre)                          # wrong by ε about the cloud's y axis
+    got = displacement_at_turn(estimate, view, first, 0.0, points)
+    lever = np.linalg.norm((points - centre)[:, [0, 2]], axis=1).max()     # distance from that axis
+    assert got == pytest.approx(2 * np.sin(eps / 2) * lever, rel=1e-9)
+    origin_error = np.linalg.norm(estimate[:3] - truth[:3])
+    assert origin_error == pytest.approx(2 * np.sin(eps / 2) * np.linalg.norm(centre[[0, 2]]), rel=1e-9)
+    with pytest.raises(ValueError, match="empty"):
+        displacement_at_turn(estimate, view, first, 0.0, np.zeros((0, 3)))
