@@ -89,6 +89,16 @@ def test_a_direction_no_pair_constrains_does_not_wander():
     assert np.degrees(rotation_distance(got[10][3:], got[50][3:])) < 0.05
 
 
+def test_a_view_that_meets_no_other_stays_where_it_is():
+    views = _views_of(*_ellipsoid(), SENSORS[:3])
+    far = np.eye(4)
+    far[:3, 3] = [1.0, 0.0, 0.0]                                 # 1 m away: no pairs with anyone
+    views[2].pose = far.copy()
+    register_simultaneously(views, VOXEL, anchor=0.0)
+    np.testing.assert_allclose(views[2].pose, far, atol=1e-12)
+    assert np.linalg.norm(views[1].pose[:3, 3]) < 5e-5           # the others still register
+
+
 def test_one_view_is_left_alone():
     views = _views_of(*_ellipsoid(), SENSORS[:1])
     assert register_simultaneously(views, VOXEL) == {"iterations": [], "rms": 0.0}

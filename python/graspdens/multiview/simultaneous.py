@@ -83,7 +83,9 @@ def _anchored_step(h, g, offsets, radius, anchor):
     instead of being walked away by noise and the switching of pairs."""
     scale = np.tile(np.r_[np.full(3, 1.0 / radius), np.ones(3)], len(g) // 6)
     hs = h * np.outer(scale, scale)
-    w = anchor * max(float(np.linalg.eigvalsh(hs)[-1]), 1e-300)
+    # Never quite zero: a view that lost all its pairs (or a flat direction with anchor=0)
+    # would make the system singular; 10⁻¹² holds it without moving anything else.
+    w = max(anchor, 1e-12) * max(float(np.linalg.eigvalsh(hs)[-1]), 1e-300)
     y = np.linalg.solve(hs + w * np.eye(len(g)), -g * scale - w * offsets / scale)
     return y * scale
 
