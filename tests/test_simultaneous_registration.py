@@ -155,3 +155,8 @@ def test_displacement_at_turn_is_the_motion_of_the_views_own_points():
     assert origin_error == pytest.approx(2 * np.sin(eps / 2) * np.linalg.norm(centre[[0, 2]]), rel=1e-9)
     with pytest.raises(ValueError, match="empty"):
         displacement_at_turn(estimate, view, first, 0.0, np.zeros((0, 3)))
+    # (6, 2) would reshape into four plausible points: refused by name instead.
+    with pytest.raises(ValueError, match=r"points must have shape \(n, 3\)"):
+        displacement_at_turn(estimate, view, first, 0.0, np.zeros((6, 2)))
+    with pytest.raises(ValueError, match="NaN"):
+        displacement_at_turn(estimate, view, first, 0.0, np.full((2, 3), np.nan))

@@ -29,12 +29,22 @@ __all__ = ["coverage", "displacement_at_turn", "relative_pose_error_up_to_turns"
            "turn_ambiguity", "visible_samples"]
 
 
+def _points(value, where: str) -> NDArray[np.float64]:
+    """``value`` as a finite ``(n, 3)`` float array, or a ValueError naming ``where``."""
+    pts = np.asarray(value, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise ValueError(f"{where} must have shape (n, 3), got {pts.shape}")
+    if not np.isfinite(pts).all():
+        raise ValueError(f"{where} has NaN or infinite coordinates")
+    return pts
+
+
 def surface_distances(mesh, points, *, samples: int = 400_000, candidates: int = 8,
                       seed: int = 0) -> NDArray[np.float64]:
     """Distance (metres) from each point ``(n, 3)`` (mesh frame) to the mesh surface."""
     import trimesh
 
-    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    pts = _points(points, "surface_distances: points")
     dense, face = sample_surface(mesh, samples, np.random.default_rng(seed))
     _, idx = cKDTree(dense).query(pts, k=candidates)
     faces = face[idx]                                   # (n, candidates)
@@ -66,10 +76,10 @@ def visible_samples(mesh, camera_poses, *, count: int = 20_000, seed: int = 0,
 
 def coverage(samples, points, radius: float) -> float:
     """Fraction of ``samples`` ``(m, 3)`` within ``radius`` metres of some of ``points``."""
-    samples = np.asarray(samples, dtype=np.float64).reshape(-1, 3)
+    samples = _points(samples, "coverage: samples")
     if not len(samples):
         return float("nan")
-    d, _ = cKDTree(np.asarray(points, dtype=np.float64).reshape(-1, 3)).query(samples)
+    d, _ = cKDTree(_points(points, "coverage: points")).query(samples)
     return float((d <= radius).mean())
 
 
@@ -94,7 +104,7 @@ def turn_ambiguity(mesh, points, tolerance: float, *, clip: float | None = None,
 
     The axis is the built-in objects' axis of revolution (they are modelled upright, revolved
     about +z, the mug's and teapot's bodies too)."""
-    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    pts = _points(points, "turn_ambiguity: points")
     if not len(pts):
         raise ValueError("turn_ambiguity: points is empty")
     if not (np.isfinite(tolerance) and tolerance > 0):
@@ -167,7 +177,7 @@ def displacement_at_turn(estimate, view_pose, first_pose, turn, points) -> float
     value of :func:`relative_pose_error_up_to_turns`): the pose error where the data are. A
     rotation error ε moves the sensor origin, 0.5–0.8 m away, by ε × that distance but the
     view's own points only by ε × their distance from the rotation's axis, a few centimetres."""
-    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    pts = _points(points, "displacement_at_turn: points")
     if not len(pts):
         raise ValueError("displacement_at_turn: points is empty")
     truth = compose_poses(invert_pose(first_pose), compose_poses(_turn(turn), view_pose))
