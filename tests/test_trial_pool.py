@@ -226,7 +226,12 @@ def test_early_break_then_reuse(mug, poses, serial):
 # --------------------------------------------------------------------------- no orphans
 
 LONG_RUN = textwrap.dedent("""\
+    import signal
     import sys
+    # Ctrl-C must reach the script as in a terminal even when the tests themselves run in the
+    # background: a non-interactive shell starts background jobs with SIGINT ignored, children
+    # inherit that, and Python then installs no KeyboardInterrupt handler.
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     import graspdens as gd
     from graspdens.grasp import GraspSimulator
     from graspdens.grasp.parallel import TrialPool
