@@ -105,6 +105,27 @@ def test_one_view_is_left_alone():
     np.testing.assert_array_equal(views[0].pose, np.eye(4))
 
 
+@pytest.mark.parametrize("settings, match", [
+    ({"voxel": 0.0}, "voxel"), ({"voxel": float("nan")}, "voxel"),
+    ({"iterations": 0}, "iterations"), ({"iterations": True}, "iterations"),
+    ({"anchor": -1.0}, "anchor"), ({"anchor": float("inf")}, "anchor"),
+    ({"distances": ()}, "distances"), ({"distances": (1.0, 0.0)}, "distances"),
+])
+def test_bad_settings_are_refused_by_name(settings, match):
+    views = _views_of(*_ellipsoid(600), SENSORS[:2])
+    args = {"voxel": VOXEL} | settings
+    voxel = args.pop("voxel")
+    with pytest.raises(ValueError, match=match):
+        register_simultaneously(views, voxel, **args)
+
+
+def test_views_without_a_pose_are_refused():
+    views = _views_of(*_ellipsoid(600), SENSORS[:2])
+    views[1].pose = None
+    with pytest.raises(TypeError, match="pose"):
+        register_simultaneously(views, VOXEL)
+
+
 def test_learn_model_refuses_an_unknown_refinement():
     pts = np.random.default_rng(0).normal(size=(100, 3))
     with pytest.raises(ValueError, match="refinement must be one of"):

@@ -157,7 +157,7 @@ def relative_pose_error_up_to_turns(estimate, view_pose, first_pose, view_turns,
     best = int(np.argmin(rot))
     turn, best_rot, best_truth = float(diffs[best]), float(rot[best]), truths[best]
     if step_deg is not None:
-        if not (np.isfinite(step_deg) and step_deg > 0):
+        if isinstance(step_deg, bool) or not (np.isfinite(step_deg) and step_deg > 0):
             raise ValueError(f"relative_pose_error_up_to_turns: step_deg must be a positive number of degrees, "
                              f"got {step_deg!r}")
         from scipy.optimize import minimize_scalar

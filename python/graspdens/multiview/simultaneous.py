@@ -105,6 +105,16 @@ def register_simultaneously(views: list[View], voxel: float, *, distances=(1.0, 
     the pull towards the starting poses, as a fraction of the stiffest direction's curvature
     (:func:`_anchored_step`). Sets ``view.pose``; returns ``{"iterations": [...per pass],
     "rms": metres}`` (``rms``: the point-to-plane RMS of the last step's pairs)."""
+    if not all(isinstance(v, View) and v.pose is not None for v in views):
+        raise TypeError("register_simultaneously: views must be prepared Views with a pose each")
+    if not (np.isfinite(voxel) and voxel > 0):
+        raise ValueError(f"register_simultaneously: voxel must be a positive number of metres, got {voxel!r}")
+    if isinstance(iterations, bool) or not isinstance(iterations, (int, np.integer)) or not 1 <= iterations <= 1000:
+        raise ValueError(f"register_simultaneously: iterations must be an int in [1, 1000], got {iterations!r}")
+    if not (np.isfinite(anchor) and anchor >= 0):
+        raise ValueError(f"register_simultaneously: anchor must be a finite number >= 0, got {anchor!r}")
+    if not distances or not all(np.isfinite(d) and d > 0 for d in distances):
+        raise ValueError(f"register_simultaneously: distances must be positive numbers of voxels, got {distances!r}")
     k = len(views)
     poses = [np.array(v.pose, dtype=np.float64) for v in views]
     if k < 2:
