@@ -40,6 +40,7 @@ from graspdens import visual
 from graspdens.conventions import compose_poses, invert_pose, matrix_from_pose, rotation_distance, transform_points
 from graspdens.multiview.evaluate import (coverage, displacement_at_turn, relative_pose_error_up_to_turns,
                                          surface_distances, turn_ambiguity, visible_samples)
+from graspdens.multiview.fusion import REFINEMENTS, REGISTRATIONS
 from graspdens.multiview.synthetic import mesh_views, relative_poses
 from graspdens.pose import estimate_pose
 
@@ -92,9 +93,9 @@ def pose_errors(result, views, turns, voxel) -> dict:
             "points_err_up_to_turns_voxels": at_points}
 
 
-def model_surface_error(mesh, result, cam0, voxel) -> float:
-    """Mean distance (voxels) of the fused model's particles to the mesh."""
-    return float(surface_distances(mesh, _mesh_points(cam0, result.model.particles[:, :3])).mean() / voxel)
+def model_surface_error(mesh, model_mesh, voxel) -> float:
+    """Mean distance (voxels) of the fused model's particles, placed in the mesh frame, to the mesh."""
+    return float(surface_distances(mesh, model_mesh).mean() / voxel)
 
 
 def views_case(name: str, n_views: int, n_scenes: int, seed: int, registration: str = "global",
@@ -113,7 +114,7 @@ def views_case(name: str, n_views: int, n_scenes: int, seed: int, registration: 
                             tolerance=0.03 * voxel, clip=voxel, step_deg=TURN_STEP_DEG, seed=seed) for v in views]
     cam0 = views[0].camera_pose
     model_mesh = _mesh_points(cam0, result.model.particles[:, :3])
-    err = model_surface_error(mesh, result, cam0, voxel)
+    err = model_surface_error(mesh, model_mesh, voxel)
     # The floor: the same views fused at their true poses.
     true_pts = np.vstack([transform_points(v.camera_pose, v.points) for v in views])
     true_nrm = np.vstack([visual.estimate_normals(v.points, viewpoint=np.zeros(3)) @ matrix_from_pose(v.camera_pose)[:3, :3].T
@@ -134,7 +135,8 @@ def views_case(name: str, n_views: int, n_scenes: int, seed: int, registration: 
         other = visual.learn_model([v.points for v in views], voxel=voxel, seed=seed, registration=registration,
                                    refinement=baseline)
         record["baseline"] = {"refinement": baseline, **pose_errors(other, views, turns, voxel),
-                              "surface_error_voxels": model_surface_error(mesh, other, cam0, voxel)}
+                              "surface_error_voxels": model_surface_error(
+                                  mesh, _mesh_points(cam0, other.model.particles[:, :3]), voxel)}
     if n_scenes:
         record.update(pose_benchmark(name, mesh, result, cam0, voxel, diameter, n_scenes, seed))
     return record
@@ -265,11 +267,11 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--objects", nargs="+", default=list(OBJECTS), choices=OBJECTS)
     ap.add_argument("--views", type=int, default=8)
-    ap.add_argument("--registration", choices=("global", "incremental"), default="global",
+    ap.add_argument("--registration", choices=REGISTRATIONS, default="global",
                     help="learn_model's registration of the views (default: global)")
-    ap.add_argument("--refinement", choices=("simultaneous", "leave-one-out", "none"), default="simultaneous",
+    ap.add_argument("--refinement", choices=REFINEMENTS, default="simultaneous",
                     help="learn_model's final refinement (default: simultaneous)")
-    ap.add_argument("--baseline", choices=("simultaneous", "leave-one-out", "none"),
+    ap.add_argument("--baseline", choices=REFINEMENTS,
                     help="fuse the views a second time with this refinement and report its pose errors beside")
     ap.add_argument("--scenes", type=int, default=10, help="pose-benchmark scenes per object (0: none)")
     ap.add_argument("--stereo", type=int, default=10, help="stereo scenes (0: none)")

@@ -181,3 +181,17 @@ def test_displacement_at_turn_is_the_motion_of_the_views_own_points():
         displacement_at_turn(estimate, view, first, 0.0, np.zeros((6, 2)))
     with pytest.raises(ValueError, match="NaN"):
         displacement_at_turn(estimate, view, first, 0.0, np.full((2, 3), np.nan))
+
+
+def test_model_command_offers_exactly_the_library_choices():
+    import argparse
+
+    from graspdens import views_cli
+    from graspdens.multiview.fusion import REFINEMENTS, REGISTRATIONS
+
+    parser = argparse.ArgumentParser()
+    views_cli.add_parser(parser.add_subparsers())
+    sub = parser._subparsers._group_actions[0].choices["model"]
+    choices = {a.dest: tuple(a.choices) for a in sub._actions if a.choices}
+    assert choices["registration"] == REGISTRATIONS
+    assert choices["refinement"] == REFINEMENTS

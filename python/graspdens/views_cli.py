@@ -25,6 +25,8 @@ def add_parser(subparsers) -> None:
     p.add_argument("--voxel", type=float, help="model voxel in metres (default: first view's diameter / 40)")
     p.add_argument("--units", choices=_UNITS, help="unit of the files (default: metres)")
     p.add_argument("--seed", type=int, default=0)
+    # The choices mirror multiview.fusion.REGISTRATIONS / REFINEMENTS (tested), spelled out so
+    # that `graspdens --help` does not import scipy.
     p.add_argument("--registration", choices=("global", "incremental"), default="global",
                    help="global: verified hypotheses for every pair of views, then a consensus "
                         "(default; robust on near-symmetric objects); incremental: one view at a "

@@ -23,7 +23,7 @@ from scipy.spatial import cKDTree
 
 from .._mesh_geometry import sample_surface
 from .._raycast import RayCaster
-from ..conventions import compose_poses, invert_pose, matrix_from_pose, rotation_distance
+from ..conventions import compose_poses, invert_pose, matrix_from_pose, rotation_distance, transform_points
 
 __all__ = ["coverage", "displacement_at_turn", "relative_pose_error_up_to_turns", "surface_distances",
            "turn_ambiguity", "visible_samples"]
@@ -127,6 +127,12 @@ def turn_ambiguity(mesh, points, tolerance: float, *, clip: float | None = None,
     return angles[ms <= ms[0] + tolerance ** 2]
 
 
+def _truth_at_turn(view_pose, first_pose, turn: float) -> NDArray[np.float64]:
+    """The true relative pose (view → first view, ``(7,)``) with the view turned by ``turn``
+    radians about the mesh axis: ``inv(first) ∘ T_turn ∘ view``."""
+    return compose_poses(invert_pose(first_pose), compose_poses(_turn(turn), view_pose))
+
+
 def relative_pose_error_up_to_turns(estimate, view_pose, first_pose, view_turns, first_turns, *,
                                     step_deg: float | None = None):
     """Error of an estimated relative pose ``estimate`` (view → first view, ``(7,)``) up to the
@@ -144,29 +150,28 @@ def relative_pose_error_up_to_turns(estimate, view_pose, first_pose, view_turns,
     turn difference is refined continuously within half a step of the best grid difference
     (otherwise the grid alone leaves up to ``step_deg / 2`` of rotation error, which at a sensor
     0.6 m away is 1.3 mm for a 0.25° grid)."""
+    if step_deg is not None and (isinstance(step_deg, bool) or not (np.isfinite(step_deg) and step_deg > 0)):
+        raise ValueError(f"relative_pose_error_up_to_turns: step_deg must be a positive number of degrees, "
+                         f"got {step_deg!r}")
     diffs = np.unique(np.round(np.subtract.outer(np.asarray(view_turns), np.asarray(first_turns)).ravel()
                                % (2 * np.pi), 12))
-    inv_first = invert_pose(first_pose)
     est = np.asarray(estimate, dtype=np.float64)
-
-    def truth(d):
-        return compose_poses(inv_first, compose_poses(_turn(d), view_pose))
-
-    truths = np.array([truth(d) for d in diffs])
+    truths = np.array([_truth_at_turn(view_pose, first_pose, d) for d in diffs])
     rot = rotation_distance(np.broadcast_to(est[3:], truths[:, 3:].shape), truths[:, 3:])
     best = int(np.argmin(rot))
     turn, best_rot, best_truth = float(diffs[best]), float(rot[best]), truths[best]
     if step_deg is not None:
-        if isinstance(step_deg, bool) or not (np.isfinite(step_deg) and step_deg > 0):
-            raise ValueError(f"relative_pose_error_up_to_turns: step_deg must be a positive number of degrees, "
-                             f"got {step_deg!r}")
         from scipy.optimize import minimize_scalar
 
         half = np.radians(step_deg) / 2
-        found = minimize_scalar(lambda d: float(rotation_distance(est[3:], truth(d)[3:])),
-                                bounds=(turn - half, turn + half), method="bounded", options={"xatol": 1e-9})
+        def rotation_error(d):
+            return float(rotation_distance(est[3:], _truth_at_turn(view_pose, first_pose, d)[3:]))
+
+        found = minimize_scalar(rotation_error, bounds=(turn - half, turn + half), method="bounded",
+                                options={"xatol": 1e-9})
         if found.fun < best_rot:
-            turn, best_rot, best_truth = float(found.x), float(found.fun), truth(found.x)
+            turn, best_rot = float(found.x), float(found.fun)
+            best_truth = _truth_at_turn(view_pose, first_pose, turn)
     turn = float((turn + np.pi) % (2 * np.pi) - np.pi)
     return best_rot, float(np.linalg.norm(est[:3] - best_truth[:3])), turn
 
@@ -180,8 +185,6 @@ def displacement_at_turn(estimate, view_pose, first_pose, turn, points) -> float
     pts = _points(points, "displacement_at_turn: points")
     if not len(pts):
         raise ValueError("displacement_at_turn: points is empty")
-    truth = compose_poses(invert_pose(first_pose), compose_poses(_turn(turn), view_pose))
-    est_m, true_m = matrix_from_pose(np.asarray(estimate, dtype=np.float64)), matrix_from_pose(truth)
-    moved_est = pts @ est_m[:3, :3].T + est_m[:3, 3]
-    moved_true = pts @ true_m[:3, :3].T + true_m[:3, 3]
-    return float(np.linalg.norm(moved_est - moved_true, axis=1).max())
+    placed = transform_points(np.asarray(estimate, dtype=np.float64), pts)
+    true = transform_points(_truth_at_turn(view_pose, first_pose, turn), pts)
+    return float(np.linalg.norm(placed - true, axis=1).max())

@@ -38,10 +38,10 @@ from .measures import View
 __all__ = ["register_simultaneously"]
 
 
-def _pair_blocks(a: View, b: View, pa, pb, centre, max_distance, min_cos):
+def _pair_blocks(a: View, b: View, pa, pb, pb_inv, centre, max_distance, min_cos):
     """Normal-equation blocks of the pairs of ``a``'s points with ``b``'s surface:
     ``(JᵀJ, Jᵀr, count, Σ r²)`` with ``J`` the 6-vector of ``a``'s motion (``b``'s is ``−J``)."""
-    rel = np.linalg.inv(pb) @ pa                      # a -> b's own frame, where b's tree lives
+    rel = pb_inv @ pa                                 # a -> b's own frame, where b's tree lives
     local = a.fine @ rel[:3, :3].T + rel[:3, 3]
     dist, idx = b.fine_tree().query(local, distance_upper_bound=max_distance)
     ok = np.isfinite(dist)
@@ -132,11 +132,12 @@ def register_simultaneously(views: list[View], voxel: float, *, distances=(1.0, 
             h = np.zeros((6 * k, 6 * k))
             g = np.zeros(6 * k)
             count, total = 0, 0.0
+            inverses = [np.linalg.inv(p) for p in poses]
             for i in range(k):
                 for j in range(k):
                     if i == j:
                         continue
-                    blocks = _pair_blocks(views[i], views[j], poses[i], poses[j], centre,
+                    blocks = _pair_blocks(views[i], views[j], poses[i], poses[j], inverses[j], centre,
                                           dmax * voxel, min_cos)
                     if blocks is None:
                         continue
