@@ -128,7 +128,9 @@ def views_case(name: str, n_views: int, n_scenes: int, seed: int, registration: 
               "free_turn_deg": [TURN_STEP_DEG * len(t) for t in turns],
               "surface_error_voxels": err, "surface_error_true_poses_voxels": floor,
               "coverage": cov, "model_particles": len(result.model), "registration": registration,
-              "refinement": refinement, "stage_seconds": result.info.get("seconds", {})}
+              "refinement": refinement, "stage_seconds": result.info.get("seconds", {}),
+              # Views the assembly's reseat step moved (against the union of the others).
+              "reseated": [t["reseated"] for t in result.info.get("assembly", []) if "reseated" in t]}
     if baseline is not None:
         # The same views, registration and seed (so the same poses before the final refinement),
         # refined the baseline's way.

@@ -25,6 +25,14 @@ consensus search:
   turn of a view puts its distinctive part where other sensors saw empty space — not always
   over the limit for any one pair, but everywhere a little (mean 0.003–0.03 on the mug).
 
+* **complete** up to ``complete_sets`` grown sets whose mean conflict is under half the chosen
+  one's: their outside views are seated against the set's union wherever they are least
+  contradicted (:func:`.reseat.complete`), the set descends on its summed conflict
+  (:func:`.reseat.reseat` without a limit), views still over the limit are dropped, and the
+  result competes with the chosen set. A clean set is often small only because a view's right
+  pair hypotheses are missing, or because a wrong member is contradicted only by the views it
+  keeps out;
+
 * **repair** the chosen set by local search: each view in turn moves to the placement (among
   those its hypotheses with the other members propose) with the least total conflict with all
   of them, and views left out join where they fit; rounds stop when nothing moves.
@@ -41,6 +49,7 @@ import numpy as np
 
 from .measures import View, pair_free_space
 from .pairwise import PairHypothesis, same_placement
+from .reseat import complete, reseat
 
 __all__ = ["assemble"]
 
@@ -154,20 +163,51 @@ class _Graph:
                     moved_any = True
             if not moved_any:
                 break
-        conflicts = [pair_free_space(self.views[a], self.views[b], np.linalg.inv(pose[b]) @ pose[a], self.voxel)
-                     for i, a in enumerate(order) for b in order[i + 1:]]
-        return pose, order, conflicts
+        return pose, order, self.pair_conflicts(pose, order)
+
+    def pair_conflicts(self, pose, order) -> list[float]:
+        """Free-space conflict of every pair of views of the set."""
+        return [pair_free_space(self.views[a], self.views[b], np.linalg.inv(pose[b]) @ pose[a], self.voxel)
+                for i, a in enumerate(order) for b in order[i + 1:]]
+
+    def mean_conflict(self, pose, order) -> float:
+        return float(np.mean(self.pair_conflicts(pose, order)))
+
+    def same_set(self, pose_a, pose_b) -> bool:
+        """Whether two sets place their common views (at least two) alike, relative to one of them."""
+        common = [v for v in pose_a if v in pose_b]
+        if len(common) < 2:
+            return False
+        r = common[0]
+        ia, ib = np.linalg.inv(pose_a[r]), np.linalg.inv(pose_b[r])
+        return all(same_placement(ia @ pose_a[v], ib @ pose_b[v], self.centroid[v], self.voxel) for v in common[1:])
+
+    def prune(self, pose, order) -> list[int]:
+        """``order`` without the views that still conflict with a member beyond the limit: the
+        one with the largest summed conflict goes first, until no pair is over."""
+        order = list(order)
+        while len(order) > 2:
+            c = np.zeros((len(order), len(order)))
+            c[np.triu_indices(len(order), 1)] = self.pair_conflicts(pose, order)
+            c += c.T
+            if c.max() <= self.max_free_space:
+                break
+            order.pop(int(np.argmax(c.sum(axis=1))))
+        return order
 
 
 def assemble(views: Sequence[View], hypotheses: Mapping[tuple[int, int], Sequence[PairHypothesis]],
-             voxel: float, max_free_space: float, *, max_seeds: int = 24, per_view: int = 0,
-             trace: list | None = None
+             voxel: float, limits, *, max_seeds: int = 24, per_view: int = 0, turns: int = 24,
+             complete_sets: int = 3, trace: list | None = None
              ) -> tuple[dict[int, np.ndarray], list[int]]:
     """Poses (4 × 4, view → frame of the set) of the chosen set and its views in joining order.
 
-    ``hypotheses[(a, b)]``: placements of view ``a`` in ``b``'s frame; ``trace``: if given,
-    each grown set is appended as a dict (``seed`` ``(a, b, k)``, ``order``, ``score``)."""
-    graph = _Graph(views, hypotheses, voxel, max_free_space)
+    ``hypotheses[(a, b)]``: placements of view ``a`` in ``b``'s frame; ``limits``:
+    ``(min_overlap, max_rms, max_free_space)``; ``turns``: probe steps of the completion
+    (:func:`.reseat.complete`; 0: none); ``complete_sets``: most grown sets completed;
+    ``trace``: if given, each grown set is appended as a dict (``seed`` ``(a, b, k)``,
+    ``order``, ``score``), each completed one as ``completed``, ``score``."""
+    graph = _Graph(views, hypotheses, voxel, limits[2])
     # Distinctive seeds first: a pair's hypothesis ranked by its lead over the pair's best rival
     # (a cylinder against a cylinder has many rivals as good, a handle against a handle none).
     seeds = []
@@ -177,7 +217,7 @@ def assemble(views: Sequence[View], hypotheses: Mapping[tuple[int, int], Sequenc
                 rival = max((g.mutual for j, g in enumerate(hs) if j != k), default=0.0)
                 seeds.append((h.mutual - rival, h.mutual, a, b, k))
     seeds.sort(reverse=True)
-    best = None
+    sets = []
     grown = []
     tried = 0
     for _, _, a, b, k in seeds:
@@ -199,11 +239,31 @@ def assemble(views: Sequence[View], hypotheses: Mapping[tuple[int, int], Sequenc
         score = (len(order), -float(np.mean(conflicts)))
         if trace is not None:
             trace.append({"seed": (a, b, k), "order": list(order), "score": score})
-        if best is None or score > best[0]:
-            best = (score, pose, order)
-    if best is None:
+        sets.append((score, pose, order))
+    if not sets:
         first = views[0].index
         return {first: np.eye(4)}, [first]
+    best = max(sets, key=lambda s: s[0])
+    # A smaller set that contradicts itself far less (under half the mean conflict) may only
+    # lack views whose right pair hypotheses are missing, or hold a wrong view that only the
+    # missing ones would contradict (mug, seed 5): seat the outside views against its union
+    # wherever they are least contradicted, descend on the summed conflict, and drop the views
+    # still over the limit.
+    cleaner = sorted((s for s in sets if -s[0][1] < -best[0][1] / 2 and len(s[2]) < len(views)),
+                     key=lambda s: s[0][1], reverse=True)[:complete_sets]
+    done: list[dict] = []
+    for score, pose, order in cleaner if turns else ():
+        if any(graph.same_set(pose, other) for other in done):
+            continue    # grown from another seed, but the same placements: same completion
+        done.append(pose)
+        pose, order = complete(graph.views, graph.hyps, pose, order, voxel, limits, turns=turns, force=True)
+        pose = reseat(graph.views, pose, order, voxel, limits, turns=turns, rounds=3, cap=np.inf)
+        order = graph.prune(pose, order)
+        score = (len(order), -graph.mean_conflict(pose, order))
+        if trace is not None:
+            trace.append({"completed": list(order), "score": score})
+        if score > best[0]:
+            best = (score, pose, order)
     pose, order, conflicts = graph.repair(dict(best[1]), list(best[2]))
     if trace is not None:
         trace.append({"repaired": list(order), "score": (len(order), -float(np.mean(conflicts)))})

@@ -10,7 +10,9 @@ are unknown. Every view is a point cloud in its own sensor frame (sensor at the 
    candidates and their turns about the pair's axis of revolution, refined by ICP, each
    passing overlap, rms and the two-way free-space test);
 2. a consensus search (:mod:`.assembly`) grows sets of mutually consistent placements from
-   many seeds and keeps the largest set whose sensors contradict each other least;
+   many seeds and keeps the largest set whose sensors contradict each other least; each of its
+   views is then reseated against the union of the others where that contradicts them less
+   (:mod:`.reseat`: turns about the union's axis of revolution);
 3. views outside that set are tried incrementally (below), and rejected if they never fit.
 
 **Incremental registration** (``registration="incremental"``; also the fallback): each further
@@ -50,6 +52,7 @@ from .assembly import assemble
 from .icp import icp_point_to_plane
 from .measures import View, free_space, moved, overlap_rms, prepare_views
 from .pairwise import pair_hypotheses
+from .reseat import reseat
 from .simultaneous import register_simultaneously
 
 __all__ = ["LearnedModel", "ViewFit", "learn_model", "REFINEMENTS", "REGISTRATIONS"]
@@ -217,13 +220,14 @@ def _global(prepared: list[View], voxel, seed, limits, turns, settings):
             hyps[(a.index, b.index)] = pair_hypotheses(a, b, voxel, seed=s, limits=limits, turns=turns,
                                                        settings=settings)
     trace = []
-    poses, order = assemble(prepared, hyps, voxel, limits[2], trace=trace)
+    poses, order = assemble(prepared, hyps, voxel, limits, turns=turns, trace=trace)
+    by_index = {v.index: v for v in prepared}
+    poses = reseat(by_index, poses, order, voxel, limits, turns=turns, trace=trace)
     first = prepared[0]
     if first.index not in poses:
         # The first view fixes the frame; a chosen set without it is re-joined incrementally.
         poses, order = {first.index: np.eye(4)}, [first.index]
     to_first = np.linalg.inv(poses[first.index])
-    by_index = {v.index: v for v in prepared}
     members = [first] + [by_index[i] for i in order if i != first.index]
     for v in members:
         v.pose = to_first @ poses[v.index]
@@ -272,8 +276,8 @@ def learn_model(views, *, voxel: float | None = None, viewpoints=None, seed: int
             at once (:mod:`.simultaneous`); ``"leave-one-out"`` — each view in turn by ICP against
             the union of the others, ``refine_rounds`` times (the earlier method; it lets the
             views drift, ``docs/views.md``); ``"none"``.
-        turns: steps of the turns about the pair's axis of revolution probed per pair (global
-            registration; 0: pose-search candidates only).
+        turns: steps of the turns about an axis of revolution probed per pair and per reseated
+            view (global registration; 0: pose-search candidates only, no reseat).
         appearance: ``None`` — the views' colours when every fused view has them; ``False`` —
             a colour-blind model.
         pose_settings: passed to :func:`graspdens.estimate_pose` (e.g. ``chains=``).

@@ -30,12 +30,11 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.spatial.transform import Rotation
 
 from ..conventions import matrix_from_pose
 from .icp import icp_point_to_plane
 from .measures import View, overlap_rms, pair_free_space
-from .revolution import fit_revolution_axis
+from .revolution import fit_revolution_axis, turn_probes
 
 __all__ = ["PairHypothesis", "pair_hypotheses", "same_placement", "SAME_ANGLE", "SAME_SHIFT"]
 
@@ -74,37 +73,12 @@ def same_placement(m1, m2, centroid, voxel) -> bool:
     return angle <= SAME_ANGLE and shift <= SAME_SHIFT * voxel
 
 
-def _about_line(point, direction, angle):
-    """4 × 4 rotation by ``angle`` about the line through ``point`` along unit ``direction``."""
-    m = np.eye(4)
-    m[:3, :3] = Rotation.from_rotvec(direction * angle).as_matrix()
-    m[:3, 3] = point - m[:3, :3] @ point
-    return m
-
-
 def _probes(a: View, b: View, best, turns: int):
     """``best`` turned about the pair's axis of revolution by every step, and flipped across it."""
     placed_p = a.fine @ best[:3, :3].T + best[:3, 3]
     placed_n = a.fine_normals @ best[:3, :3].T
     axis = fit_revolution_axis(np.vstack([b.fine, placed_p]), np.vstack([b.fine_normals, placed_n]))
-    centre = placed_p.mean(axis=0)
-    foot = axis.point + axis.direction * ((centre - axis.point) @ axis.direction)
-    # The half turn across the axis: about the line through the foot of a's centroid,
-    # perpendicular to the axis and pointing at a's centroid (a cylinder patch maps onto itself).
-    across = centre - foot
-    across -= axis.direction * (across @ axis.direction)
-    if np.linalg.norm(across) < 1e-9:
-        across = np.cross(axis.direction, [1.0, 0.0, 0.0])
-        if np.linalg.norm(across) < 1e-6:
-            across = np.cross(axis.direction, [0.0, 1.0, 0.0])
-    flip = _about_line(foot, across / np.linalg.norm(across), math.pi)
-    out = []
-    for k in range(turns):
-        turn = _about_line(axis.point, axis.direction, 2.0 * math.pi * k / turns)
-        if k:
-            out.append(turn @ best)
-        out.append(turn @ flip @ best)
-    return out
+    return turn_probes(placed_p, axis, best, turns)
 
 
 def pair_hypotheses(a: View, b: View, voxel: float, *, seed: int, limits, turns: int = 24,

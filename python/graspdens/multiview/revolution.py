@@ -13,17 +13,20 @@ distance between the normal line and the axis times the sine of their angle (met
 refit (the 70 % best-fitting normals, twice) ignores parts that are not of revolution (a
 mug's handle, a teapot's spout). Points are centred first so that moments stay well scaled.
 
-Used by :mod:`.pairwise` to enumerate the placements a near-symmetric body leaves open (turns
-about its axis, flips across it).
+Used by :mod:`.pairwise` and :mod:`.reseat` to enumerate the placements a near-symmetric body
+leaves open (:func:`turn_probes`: turns about its axis, flips across it).
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+import math
+
 import numpy as np
 from numpy.typing import NDArray
+from scipy.spatial.transform import Rotation
 
-__all__ = ["Axis", "fit_revolution_axis"]
+__all__ = ["Axis", "fit_revolution_axis", "about_line", "turn_probes"]
 
 
 @dataclass(frozen=True)
@@ -76,3 +79,38 @@ def fit_revolution_axis(points: NDArray[np.float64], normals: NDArray[np.float64
     res = m @ a + normals @ a_bar
     rms = float(np.sqrt(np.sum(w * res ** 2) / w.sum()))
     return Axis(point=centre + np.cross(a, a_bar), direction=a, rms=rms)
+
+
+def about_line(point, direction, angle) -> NDArray[np.float64]:
+    """4 × 4 rotation by ``angle`` (radians) about the line through ``point`` along unit
+    ``direction``."""
+    m = np.eye(4)
+    m[:3, :3] = Rotation.from_rotvec(np.asarray(direction) * angle).as_matrix()
+    m[:3, 3] = point - m[:3, :3] @ point
+    return m
+
+
+def turn_probes(placed: NDArray[np.float64], axis: Axis, start, turns: int) -> list[NDArray[np.float64]]:
+    """``start`` (4 × 4 placement of a view whose points land at ``placed``) turned about
+    ``axis`` by every ``360° / turns`` step, each also flipped across the axis; ``start``
+    itself is not among them (``2 · turns − 1`` placements).
+
+    The half turn across the axis is about the line through the foot of the placed points'
+    centroid, perpendicular to the axis and pointing at that centroid: it maps a patch of a
+    cylinder onto itself upside down."""
+    centre = placed.mean(axis=0)
+    foot = axis.point + axis.direction * ((centre - axis.point) @ axis.direction)
+    across = centre - foot
+    across -= axis.direction * (across @ axis.direction)
+    if np.linalg.norm(across) < 1e-9:
+        across = np.cross(axis.direction, [1.0, 0.0, 0.0])
+        if np.linalg.norm(across) < 1e-6:
+            across = np.cross(axis.direction, [0.0, 1.0, 0.0])
+    flip = about_line(foot, across / np.linalg.norm(across), math.pi)
+    out = []
+    for k in range(turns):
+        turn = about_line(axis.point, axis.direction, 2.0 * math.pi * k / turns)
+        if k:
+            out.append(turn @ start)
+        out.append(turn @ flip @ start)
+    return out
