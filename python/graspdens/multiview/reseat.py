@@ -21,6 +21,9 @@ better evidence. So each assembled view, the most contradicted first, is
    leaves 0.001–0.005 per pair at the truth).
 
 Rounds repeat while a view moves (a wrong view raises its neighbours' conflicts too).
+
+These are stages of :func:`.fusion.learn_model` and :func:`.assembly.assemble`, which check the
+settings; the functions here take them as given.
 """
 from __future__ import annotations
 
@@ -68,9 +71,9 @@ def seat(view: View, views, pose, others, voxel, limits, start, *, turns: int = 
     placement passes the fit test with every pair conflict within ``cap`` (default: the limit,
     ``limits[2]``; probes are screened at twice that) and the sum below ``bound``.
     ``exclude``: a placement not to return (the current one)."""
-    cap = limits[2] if cap is None else cap
     from .. import visual
 
+    cap = limits[2] if cap is None else cap
     fine, fine_n, tree = _union(views, pose, others, voxel)
     axis = fit_revolution_axis(fine, fine_n)
     placed = view.fine @ start[:3, :3].T + start[:3, 3]
@@ -146,8 +149,8 @@ def reseat(views: dict[int, View], pose: dict[int, np.ndarray], order: list[int]
     ``limits``: ``(min_overlap, max_rms, max_free_space)``; ``turns``: probe steps about the
     axis; ``polish``: probes refined and tested per view; ``cap``: largest pair conflict a new
     placement may have (default: the limit; ``inf`` for a descent on the summed conflict
-    alone); ``trace``: if given, each move is
-    appended as a dict (``reseated`` view, conflict sum ``before`` and ``after``)."""
+    alone); ``trace``: if given, each move is appended as a dict (``reseated`` view, conflict
+    sum ``before`` and ``after``)."""
     pose = dict(pose)
     if len(order) < 3 or turns == 0:
         return pose   # a pair has nothing beyond its own hypotheses
