@@ -186,13 +186,14 @@ class _Graph:
         """``order`` without the views that still conflict with a member beyond the limit: the
         one with the largest summed conflict goes first, until no pair is over."""
         order = list(order)
-        while len(order) > 2:
-            c = np.zeros((len(order), len(order)))
-            c[np.triu_indices(len(order), 1)] = self.pair_conflicts(pose, order)
-            c += c.T
-            if c.max() <= self.max_free_space:
-                break
-            order.pop(int(np.argmax(c.sum(axis=1))))
+        c = np.zeros((len(order), len(order)))
+        c[np.triu_indices(len(order), 1)] = self.pair_conflicts(pose, order)
+        c += c.T
+        # Measured once: dropping a view leaves the other pairs' conflicts as they are.
+        while len(order) > 2 and c.max() > self.max_free_space:
+            worst = int(np.argmax(c.sum(axis=1)))
+            order.pop(worst)
+            c = np.delete(np.delete(c, worst, axis=0), worst, axis=1)
         return order
 
 
@@ -218,7 +219,6 @@ def assemble(views: Sequence[View], hypotheses: Mapping[tuple[int, int], Sequenc
                 seeds.append((h.mutual - rival, h.mutual, a, b, k))
     seeds.sort(reverse=True)
     sets = []
-    grown = []
     tried = 0
     for _, _, a, b, k in seeds:
         if tried >= max_seeds:
@@ -227,14 +227,13 @@ def assemble(views: Sequence[View], hypotheses: Mapping[tuple[int, int], Sequenc
         # A seed that a grown set already agrees with would grow the same set again.
         if any(a in pose and b in pose and
                same_placement(np.linalg.inv(pose[b]) @ pose[a], h.matrix, graph.centroid[a], voxel)
-               for pose in grown):
+               for _, pose, _ in sets):
             continue
         tried += 1
         out = graph.grow(h, per_view)
         if out is None:
             continue
         pose, order, conflicts = out
-        grown.append(pose)
         # More views first; then the set whose sensors contradict each other least.
         score = (len(order), -float(np.mean(conflicts)))
         if trace is not None:

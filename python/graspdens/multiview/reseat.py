@@ -160,7 +160,8 @@ def reseat(views: dict[int, View], pose: dict[int, np.ndarray], order: list[int]
         moved_any = False
         for v in sorted(order, key=lambda v: -sums[v]):
             others = [u for u in order if u != v]
-            now = _conflict_sum(views[v], pose[v], others, views, pose, voxel, np.inf)
+            # Until a view moves, the sums measured for the order are current.
+            now = _conflict_sum(views[v], pose[v], others, views, pose, voxel, np.inf) if moved_any else sums[v]
             found = seat(views[v], views, pose, others, voxel, limits, pose[v], turns=turns, polish=polish,
                          bound=now, exclude=pose[v], cap=cap)
             if found is not None and found[0] < now - MARGIN * len(others):
