@@ -117,3 +117,19 @@ def test_prune_drops_the_view_that_contradicts_the_others(mug_views):
             if pair_free_space(views[2], views[u], np.linalg.inv(wrong[u]) @ wrong[2], VOXEL) > MAX_FREE_SPACE]
     assert over, "the turned view must contradict some other view beyond the limit"
     assert graph.prune(wrong, [0, 1, 2, 3]) == [0, 1, 3]
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"turns": -1}, "turns must be an int"),
+    ({"turns": 2.5}, "turns must be an int"),
+    ({"polish": 0}, "polish must be an int"),
+    ({"rounds": True}, "rounds must be an int"),
+    ({"limits": (0.3, 0.001)}, "limits must be"),
+    ({"limits": (0.0, 0.001, 0.05)}, "limits must be"),
+    ({"limits": (0.3, 0.001, float("nan"))}, "limits must be"),
+])
+def test_bad_settings_are_refused_by_name(mug_views, kwargs, match):
+    views, truth, _ = mug_views
+    limits = kwargs.pop("limits", _limits())
+    with pytest.raises(ValueError, match=match):
+        reseat(views, truth, [0, 1, 2, 3], VOXEL, limits, **kwargs)

@@ -49,7 +49,7 @@ import numpy as np
 
 from .measures import View, pair_free_space
 from .pairwise import PairHypothesis, same_placement
-from .reseat import complete, reseat
+from .reseat import check_settings, complete, reseat
 
 __all__ = ["assemble"]
 
@@ -208,6 +208,7 @@ def assemble(views: Sequence[View], hypotheses: Mapping[tuple[int, int], Sequenc
     (:func:`.reseat.complete`; 0: none); ``complete_sets``: most grown sets completed;
     ``trace``: if given, each grown set is appended as a dict (``seed`` ``(a, b, k)``,
     ``order``, ``score``), each completed one as ``completed``, ``score``."""
+    check_settings(limits, turns=turns, max_seeds=max_seeds, complete_sets=complete_sets)
     graph = _Graph(views, hypotheses, voxel, limits[2])
     # Distinctive seeds first: a pair's hypothesis ranked by its lead over the pair's best rival
     # (a cylinder against a cylinder has many rivals as good, a handle against a handle none).

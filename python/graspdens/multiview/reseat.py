@@ -22,8 +22,8 @@ better evidence. So each assembled view, the most contradicted first, is
 
 Rounds repeat while a view moves (a wrong view raises its neighbours' conflicts too).
 
-These are stages of :func:`.fusion.learn_model` and :func:`.assembly.assemble`, which check the
-settings; the functions here take them as given.
+These are stages of :func:`.fusion.learn_model` and :func:`.assembly.assemble`; called directly,
+they refuse bad settings by name.
 """
 from __future__ import annotations
 
@@ -35,10 +35,27 @@ from .measures import View, moved, overlap_rms, pair_free_space
 from .pairwise import same_placement
 from .revolution import fit_revolution_axis, turn_probes
 
-__all__ = ["reseat", "seat", "complete", "MARGIN"]
+__all__ = ["reseat", "seat", "complete", "check_settings", "MARGIN"]
 
 #: A move must lower a view's summed conflict by this much per other member.
 MARGIN = 1e-3
+
+
+def check_settings(limits, **counts) -> None:
+    """Refuse a ``limits`` that is not ``(min_overlap in (0, 1], max_rms > 0, max_free_space in
+    [0, 1])`` and any count (``turns``, ``polish``, ``rounds``, ...) that is not an int in
+    [0, 360] (``polish`` and ``rounds`` at least 1)."""
+    try:
+        min_overlap, max_rms, max_free = (float(x) for x in limits)
+    except (TypeError, ValueError):
+        raise ValueError(f"limits must be (min_overlap, max_rms, max_free_space), got {limits!r}") from None
+    if not (0.0 < min_overlap <= 1.0 and max_rms > 0.0 and 0.0 <= max_free <= 1.0):
+        raise ValueError(f"limits must be (min_overlap in (0, 1], max_rms > 0 m, max_free_space in [0, 1]), "
+                         f"got {limits!r}")
+    for name, val in counts.items():
+        lo = 0 if name == "turns" else 1
+        if isinstance(val, bool) or not isinstance(val, (int, np.integer)) or not lo <= val <= 360:
+            raise ValueError(f"{name} must be an int in [{lo}, 360], got {val!r}")
 
 
 def _conflict_sum(view: View, placed, others, views, pose, voxel, limit, bound=np.inf):
@@ -73,6 +90,7 @@ def seat(view: View, views, pose, others, voxel, limits, start, *, turns: int = 
     ``exclude``: a placement not to return (the current one)."""
     from .. import visual
 
+    check_settings(limits, turns=turns, polish=polish)
     cap = limits[2] if cap is None else cap
     fine, fine_n, tree = _union(views, pose, others, voxel)
     axis = fit_revolution_axis(fine, fine_n)
@@ -118,6 +136,7 @@ def complete(views: dict[int, View], hyps, pose: dict[int, np.ndarray], order: l
     placement's turns about the members' axis; passes repeat while a view joins. ``force``:
     seat them where they are least contradicted even beyond the free-space limit (a wrong
     member may be what contradicts them; :func:`reseat` then moves whichever is wrong)."""
+    check_settings(limits, turns=turns, polish=polish)
     pose, order = dict(pose), list(order)
     if turns == 0:
         return pose, order
@@ -151,6 +170,7 @@ def reseat(views: dict[int, View], pose: dict[int, np.ndarray], order: list[int]
     placement may have (default: the limit; ``inf`` for a descent on the summed conflict
     alone); ``trace``: if given, each move is appended as a dict (``reseated`` view, conflict
     sum ``before`` and ``after``)."""
+    check_settings(limits, turns=turns, polish=polish, rounds=rounds)
     pose = dict(pose)
     if len(order) < 3 or turns == 0:
         return pose   # a pair has nothing beyond its own hypotheses
